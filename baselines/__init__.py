@@ -1,0 +1,5 @@
+"""Scripted policies used for data collection."""
+
+from baselines.random_push import RandomPushPolicy
+
+__all__ = ["RandomPushPolicy"]

@@ -1,0 +1,160 @@
+"""Rigid-body pose geometry on 7-D pose vectors.
+
+A pose is a vector ``[qw qx qy qz x y z]`` (MuJoCo's scalar-first quaternion order, position in
+metres). Every function accepts arrays with any number of leading axes, ``(..., 7)``, and
+broadcasts them. Rotations are computed with :class:`scipy.spatial.transform.Rotation`.
+
+Conventions: a pose ``T^{W,A}`` maps points from frame A to frame W, ``p_W = R p_A + t``.
+``compose(a, b)`` is ``T^{W,A} T^{A,B}``; ``relative(a, b)`` is ``T^{A,B} = (T^{W,A})^{-1}
+T^{W,B}``, the pose of B expressed in A's frame (the paper's ``T^{A,B}``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "IDENTITY_POSE",
+    "as_rotation",
+    "canonical",
+    "compose",
+    "inverse",
+    "relative",
+    "pose_change",
+    "apply_change",
+    "transform_points",
+    "align_quaternion_sign",
+    "position_error",
+    "rotation_error",
+    "make_pose",
+    "normalize",
+]
+
+IDENTITY_POSE = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # (7,)
+
+
+def _flat(pose: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
+    pose = np.asarray(pose, dtype=float)
+    if pose.shape[-1] != 7:
+        raise ValueError(
+            f"pose must have a last axis of size 7 [qw qx qy qz x y z], got shape {pose.shape}"
+        )
+    return pose.reshape(-1, 7), pose.shape[:-1]
+
+
+def as_rotation(quat: np.ndarray) -> Rotation:
+    """Scipy Rotation from ``(..., 4)`` scalar-first quaternions (flattened to one stack)."""
+    return Rotation.from_quat(np.asarray(quat, dtype=float).reshape(-1, 4), scalar_first=True)
+
+
+def make_pose(quat: np.ndarray, pos: np.ndarray) -> np.ndarray:
+    """Stack ``(..., 4)`` quaternions and ``(..., 3)`` positions into ``(..., 7)`` poses."""
+    quat, pos = np.asarray(quat, dtype=float), np.asarray(pos, dtype=float)
+    lead = np.broadcast_shapes(quat.shape[:-1], pos.shape[:-1])
+    return np.concatenate(
+        [np.broadcast_to(quat, (*lead, 4)), np.broadcast_to(pos, (*lead, 3))], axis=-1
+    )
+
+
+def normalize(pose: np.ndarray) -> np.ndarray:
+    """Renormalise the quaternion part of ``(..., 7)`` poses (position unchanged)."""
+    pose = np.array(pose, dtype=float)
+    norm = np.linalg.norm(pose[..., :4], axis=-1, keepdims=True)
+    if np.any(norm < 1e-12):
+        raise ValueError("pose has a zero quaternion and cannot be normalised")
+    pose[..., :4] /= norm
+    return pose
+
+
+def canonical(pose: np.ndarray) -> np.ndarray:
+    """Flip quaternion signs so that ``qw >= 0`` (q and -q are the same rotation)."""
+    pose = np.array(pose, dtype=float)
+    flip = pose[..., :1] < 0.0
+    pose[..., :4] = np.where(flip, -pose[..., :4], pose[..., :4])
+    return pose
+
+
+def align_quaternion_sign(pose: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Flip each quaternion of ``pose`` to the hemisphere of ``reference`` (dot product >= 0)."""
+    pose = np.array(pose, dtype=float)
+    reference = np.asarray(reference, dtype=float)
+    dot = np.sum(pose[..., :4] * reference[..., :4], axis=-1, keepdims=True)
+    pose[..., :4] = np.where(dot < 0.0, -pose[..., :4], pose[..., :4])
+    return pose
+
+
+def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``T^{W,A} T^{A,B}``: ``(..., 7) x (..., 7) -> (..., 7)``, broadcast over leading axes."""
+    a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
+    fa, shape = _flat(a)
+    fb, _ = _flat(b)
+    ra, rb = as_rotation(fa[:, :4]), as_rotation(fb[:, :4])
+    quat = (ra * rb).as_quat(scalar_first=True)
+    pos = fa[:, 4:] + ra.apply(fb[:, 4:])
+    return np.concatenate([quat, pos], axis=-1).reshape(*shape, 7)
+
+
+def inverse(a: np.ndarray) -> np.ndarray:
+    """``(T^{W,A})^{-1} = T^{A,W}`` for ``(..., 7)`` poses."""
+    fa, shape = _flat(a)
+    inv = as_rotation(fa[:, :4]).inv()
+    pos = -inv.apply(fa[:, 4:])
+    return np.concatenate([inv.as_quat(scalar_first=True), pos], axis=-1).reshape(*shape, 7)
+
+
+def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``T^{A,B}``: pose of frame B expressed in frame A, from world poses of A and B."""
+    return compose(inverse(a), b)
+
+
+def pose_change(previous: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """Pose change ``T^{X_{t-1},X_t}`` between two frames of one body, in the body's own frame.
+
+    It does not depend on where the body is in the world: shifting and rotating both poses by the
+    same world transform leaves it unchanged. Inverse: :func:`apply_change`.
+    """
+    return relative(previous, current)
+
+
+def apply_change(pose: np.ndarray, change: np.ndarray) -> np.ndarray:
+    """Apply a body-frame pose change: ``T^{W,X_{t+1}} = T^{W,X_t} T^{X_t,X_{t+1}}``."""
+    return compose(pose, change)
+
+
+def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Map points from the pose's frame to the world.
+
+    Args:
+        pose: ``(P, 7)`` or ``(7,)`` poses.
+        points: ``(K, 3)`` points in the body frame (the same for every pose).
+
+    Returns:
+        ``(P, K, 3)`` (or ``(K, 3)`` for a single pose) points in the world frame.
+    """
+    pose = np.asarray(pose, dtype=float)
+    points = np.asarray(points, dtype=float)
+    single = pose.ndim == 1
+    fp, _ = _flat(pose)
+    mats = as_rotation(fp[:, :4]).as_matrix()  # (P, 3, 3)
+    world = np.einsum("pij,kj->pki", mats, points) + fp[:, None, 4:]
+    return world[0] if single else world.reshape(*pose.shape[:-1], *points.shape)
+
+
+def position_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distance between the positions of ``(..., 7)`` poses, in metres."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return np.linalg.norm(a[..., 4:] - b[..., 4:], axis=-1)
+
+
+def rotation_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Geodesic angle between the orientations of ``(..., 7)`` poses, in radians, in [0, pi].
+
+    Invariant to the quaternion double cover (q and -q give zero error).
+    """
+    a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
+    shape = a.shape[:-1]
+    qa = a[..., :4].reshape(-1, 4)
+    qb = b[..., :4].reshape(-1, 4)
+    angle = (as_rotation(qa).inv() * as_rotation(qb)).magnitude()
+    return angle.reshape(shape)

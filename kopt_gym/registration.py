@@ -1,0 +1,20 @@
+"""Registers every kopt-gym environment with Gymnasium, in one place."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+__all__ = ["ENV_IDS", "register_envs"]
+
+# id -> (entry point, max_episode_steps)
+_ENVS = {
+    "kopt_gym/Push-v0": ("kopt_gym.envs.push:PushEnv", 330),  # 11 s at 30 Hz, the paper's push
+}
+ENV_IDS = tuple(_ENVS)
+
+
+def register_envs() -> None:
+    """Register the envs (idempotent: importing kopt_gym calls it)."""
+    for env_id, (entry_point, max_steps) in _ENVS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point, max_episode_steps=max_steps)
