@@ -40,7 +40,9 @@ def _flat(pose: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
         raise ValueError(
             f"pose must have a last axis of size 7 [qw qx qy qz x y z], got shape {pose.shape}"
         )
-    return pose.reshape(-1, 7), pose.shape[:-1]
+    # A writable copy: scipy's Rotation.apply (Cython) rejects read-only buffers such as
+    # np.broadcast_to views, and warns on the overlapping views np.broadcast_arrays returns.
+    return np.array(pose.reshape(-1, 7)), pose.shape[:-1]
 
 
 def as_rotation(quat: np.ndarray) -> Rotation:
@@ -144,6 +146,8 @@ def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
 def position_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Euclidean distance between the positions of ``(..., 7)`` poses, in metres."""
     a, b = np.asarray(a, float), np.asarray(b, float)
+    _flat(a)  # shape checks: (N, 3) positions would otherwise silently give zero error
+    _flat(b)
     return np.linalg.norm(a[..., 4:] - b[..., 4:], axis=-1)
 
 
@@ -154,7 +158,7 @@ def rotation_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """
     a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
     shape = a.shape[:-1]
-    qa = a[..., :4].reshape(-1, 4)
-    qb = b[..., :4].reshape(-1, 4)
+    qa = _flat(a)[0][:, :4]
+    qb = _flat(b)[0][:, :4]
     angle = (as_rotation(qa).inv() * as_rotation(qb)).magnitude()
     return angle.reshape(shape)

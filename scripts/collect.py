@@ -54,7 +54,9 @@ def main(argv: list[str] | None = None) -> None:
                        "frames_per_s": round(frames / elapsed, 1)}  # fmt: skip
             if not args.no_plot:
                 summary["plot"] = str(
-                    plot_pushes(dataset.select(range(6)), path.with_suffix(".png"))
+                    plot_pushes(
+                        dataset.select(range(min(6, len(dataset)))), path.with_suffix(".png")
+                    )
                 )
         print(json.dumps(summary))
 

@@ -67,8 +67,9 @@
   </worldbody>
 
   <actuator>
-    <intvelocity name="finger_vx" joint="finger_x" class="finger_servo"/>
-    <intvelocity name="finger_vy" joint="finger_y" class="finger_servo"/>
-    <intvelocity name="finger_vz" joint="finger_z" class="finger_servo"/>
+    <!-- actrange bounds the finger's workspace (world frame, m): over the table, up to 35 cm. -->
+    <intvelocity name="finger_vx" joint="finger_x" class="finger_servo" actrange="-0.6 0.6"/>
+    <intvelocity name="finger_vy" joint="finger_y" class="finger_servo" actrange="-0.6 0.6"/>
+    <intvelocity name="finger_vz" joint="finger_z" class="finger_servo" actrange="0.4 0.75"/>
   </actuator>
 </mujoco>

@@ -11,11 +11,19 @@ import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
 
+from kopt_gym.collision import CollisionChecker, SurfacePoints
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.paths import PUSH_ASSETS_DIR
 from kopt_gym.tracker import SimulatedTracker, TrackerNoise
 
-__all__ = ["PushEnv", "PushObject", "PUSH_OBJECTS", "FINGER_RADIUS", "TABLE_HEIGHT"]
+__all__ = [
+    "PushEnv",
+    "PushObject",
+    "PUSH_OBJECTS",
+    "FINGER_RADIUS",
+    "TABLE_HEIGHT",
+    "make_push_checker",
+]
 
 FINGER_RADIUS = 0.01  # m, finger_collision in push_common.xml
 TABLE_HEIGHT = 0.4  # m, z of the table top in the world frame
@@ -192,11 +200,14 @@ class PushEnv(MujocoEnv, utils.EzPickle):
         self.approach_distance = tuple(approach_distance)
         self.goal_distance = tuple(goal_distance)
 
+        # Finite bounds: positions within the room (m), unit quaternions, velocities (m/s).
+        pose_low = np.array([-1.0] * 4 + [-5.0, -5.0, -1.0])
+        low = np.concatenate([pose_low, pose_low, [-5.0] * 3, [-100.0] * 3])
         observation_space = spaces.Dict(
             {
-                "observation": spaces.Box(-np.inf, np.inf, (20,), np.float64),
-                "achieved_goal": spaces.Box(-np.inf, np.inf, (2,), np.float64),
-                "desired_goal": spaces.Box(-np.inf, np.inf, (2,), np.float64),
+                "observation": spaces.Box(low, -low, (20,), np.float64),
+                "achieved_goal": spaces.Box(-5.0, 5.0, (2,), np.float64),
+                "desired_goal": spaces.Box(-5.0, 5.0, (2,), np.float64),
             }
         )
         if default_camera_config is None:
@@ -224,6 +235,8 @@ class PushEnv(MujocoEnv, utils.EzPickle):
         self._finger_qpos = model.jnt_qposadr[model.joint("finger_x").id]
         self._finger_qvel = model.jnt_dofadr[model.joint("finger_x").id]
         self._finger_geom = model.geom("finger_collision").id
+        # (2, 3) [low, high] finger workspace (m, world), from the servos' actrange.
+        self.finger_workspace = model.actuator_actrange[:3].T.copy()
         self._object_geoms = np.flatnonzero(
             (model.geom_bodyid == self._object_body) & (model.geom_contype != 0)
         )
@@ -311,6 +324,12 @@ class PushEnv(MujocoEnv, utils.EzPickle):
             )
         if "finger_position" in options:
             finger = _validated_vector("finger_position", options["finger_position"], 3)
+            low, high = self.finger_workspace
+            if np.any(finger < low) or np.any(finger > high):
+                raise InvalidArgumentError(
+                    f"finger_position {finger} is outside the finger workspace "
+                    f"[{low}, {high}] (m, world frame)"
+                )
         else:
             angle = rng.uniform(-np.pi, np.pi)
             distance = rng.uniform(*self.approach_distance)
@@ -348,6 +367,13 @@ class PushEnv(MujocoEnv, utils.EzPickle):
         info = self._observe(self._object_pose())[1]
         info["physics"] = {**self._physics, "com": self._physics["com"].copy()}
         return info
+
+    def collision_checker(
+        self, spacing: float = 0.005, seed: int = 0, contact_margin: float = 0.002
+    ) -> CollisionChecker:
+        """The paper's sphere-to-point checker for this scene: the object's surface points
+        (a jittered ``spacing`` grid, m), the finger sphere and the table as a large sphere."""
+        return make_push_checker(self.object_name, spacing, seed, contact_margin, self.model)
 
     # ------------------------------------------------------------------ internals
     def _object_pose(self) -> np.ndarray:
@@ -451,6 +477,24 @@ class PushEnv(MujocoEnv, utils.EzPickle):
             "friction": float(physics["friction"]),
             "com": physics["com"].copy(),
         }
+
+
+def make_push_checker(
+    object_name: str,
+    spacing: float = 0.005,
+    seed: int = 0,
+    contact_margin: float = 0.002,
+    model: mujoco.MjModel | None = None,
+) -> CollisionChecker:
+    """Collision checker of a push object (see :meth:`PushEnv.collision_checker`)."""
+    if object_name not in PUSH_OBJECTS:
+        raise InvalidArgumentError(
+            f"unknown push object {object_name!r}; valid objects: {', '.join(PUSH_OBJECTS)}"
+        )
+    if model is None:
+        model = mujoco.MjModel.from_xml_path(str(PUSH_ASSETS_DIR / PUSH_OBJECTS[object_name].scene))
+    surface = SurfacePoints.from_body(model, "object", spacing=spacing, rng=seed)
+    return CollisionChecker(surface, FINGER_RADIUS, TABLE_HEIGHT, contact_margin=contact_margin)
 
 
 def _check_positive(name: str, value: float) -> None:
