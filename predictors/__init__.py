@@ -1,3 +1,6 @@
-"""Learned object-motion predictors (KDE + PSO, MLP) and the kinematic optimiser."""
+"""Object-motion predictors (KDE + PSO, physics, MLP), the kinematic optimiser and their parts."""
 
-__all__: list[str] = []
+from predictors.base import MotionPredictor
+from predictors.pso import PSOConfig, PSOResult, maximize, minimize
+
+__all__ = ["MotionPredictor", "PSOConfig", "PSOResult", "minimize", "maximize"]

@@ -8,19 +8,24 @@ kinematic-optimisation cost over a 7-D pose correction, eq. (9) (:func:`minimize
 
 The objective is batched, ``(P, D) -> (P,)``: one call scores the whole swarm, so the only Python
 loop is over iterations. One call costs ``n_particles * (n_iter + 1)`` objective rows; the swarm
-state lives in a few buffers allocated once per call, and an iteration runs about twenty small
+state lives in a few buffers allocated once per call, and an iteration runs about 25 small
 NumPy operations, so the optimiser's own overhead is tens of microseconds per iteration.
 
 Update rule (per particle ``i``, per coordinate, ``r1, r2 ~ U(0, 1)`` drawn afresh)::
 
     v_i <- w v_i + c1 r1 (p_i - x_i) + c2 r2 (g - x_i)      # p_i: personal best, g: global best
     v_i <- clip(v_i, -vmax, vmax),  vmax = velocity_clamp * (upper - lower)
-    x_i <- project(clip(x_i + v_i, lower, upper))
+    x_i <- project(reflect(x_i + v_i, lower, upper))
     v_i <- (new x_i) - (old x_i)                            # the step actually taken
 
-Bounds are handled by clipping positions onto the box and then setting the velocity to the step
-actually taken, so the velocity component that pushed a particle through a wall is dropped
-(an absorbing wall) and particles can sit exactly on a bound where a constrained optimum lies.
+Bounds: a particle that leaves the box is mirrored back in off the wall it crossed (then clipped,
+which only binds when ``velocity_clamp > 1``), and its velocity becomes the step actually taken,
+so it bounces inwards with reduced speed. Clipping onto the wall with zeroed velocity (absorbing
+walls) was tried first and rejected: particles pile up exactly on a wall, their personal and
+global bests share that coordinate, the pull in it vanishes, and the swarm stalls on the wall
+when the optimum lies just inside it. Reflected particles approach a constrained optimum on a
+wall arbitrarily closely instead. Every evaluated point lies in ``[lower, upper]`` unless
+``project`` moves it out.
 """
 
 from __future__ import annotations
@@ -244,11 +249,12 @@ def minimize(
         rng: a Generator or an int seed; a given seed gives an identical result.
         x0: ``(D,)`` or ``(M, D)`` positions (``M <= P``) placed in the initial swarm, e.g. the
             previous solution or the predictor's output; clipped into the box. The other
-            particles start uniformly in the box. The result is never worse than the best seed.
-        project: ``(P, D) -> (P, D)`` applied to positions after clipping, both to the initial
-            swarm and after each move (e.g. renormalising a quaternion block). It may modify its
-            argument in place and return it. Its output is evaluated as is, so it must keep
-            points inside the box if the objective relies on that.
+            particles start uniformly in the box. The result is never worse than the best
+            (projected) seed.
+        project: ``(P, D) -> (P, D)`` applied to positions once they are inside the box, both
+            to the initial swarm and after each move (e.g. renormalising a quaternion block). It
+            may modify its argument in place and return it. Its output is evaluated as is, so it
+            must keep points inside the box if the objective relies on that.
 
     Returns:
         :class:`PSOResult` with the best position, its value, iterations, evaluations and the
@@ -274,6 +280,7 @@ def minimize(
     best_x = attract[0]  # (P, D) personal best positions
     diff = np.empty((2, n_part, n_dim))  # attractors - x, then scaled by c * r
     rand = np.empty((2, n_part, n_dim))
+    step = np.empty((n_part, n_dim))  # scratch for the wall reflection
     coef = np.array([config.cognitive, config.social])[:, None, None]  # (2, 1, 1)
     vmax = config.velocity_clamp * (hi - lo)  # (D,)
     neg_vmax = -vmax
@@ -322,11 +329,17 @@ def minimize(
         np.minimum(vel, vmax, out=vel)
         np.maximum(vel, neg_vmax, out=vel)
 
-        # Position: move, clip onto the box, project; velocity becomes the step actually taken.
+        # Position: move, reflect into the box, project; velocity becomes the step taken.
         nxt = 1 - cur
         x_new = pos[nxt]
         np.add(x, vel, out=x_new)
-        np.minimum(x_new, hi, out=x_new)
+        np.subtract(x_new, lo, out=step)  # reflect off the lower wall: lo + |x - lo|
+        np.abs(step, out=step)
+        np.add(lo, step, out=x_new)
+        np.subtract(hi, x_new, out=step)  # and off the upper wall: hi - |hi - x|
+        np.abs(step, out=step)
+        np.subtract(hi, step, out=x_new)
+        np.minimum(x_new, hi, out=x_new)  # only binds when velocity_clamp > 1 or by rounding
         np.maximum(x_new, lo, out=x_new)
         if project is not None:
             _project(project, x_new)

@@ -83,12 +83,14 @@ def test_rastrigin_2d_global_minimum_with_larger_swarm() -> None:
     assert res.fun < 1e-6
 
 
-def test_optimum_near_bound_found_and_bounds_respected() -> None:
+@pytest.mark.parametrize("seed", [4, 5, 6])
+def test_optimum_near_bound_found_and_bounds_respected(seed: int) -> None:
+    # Regression: with absorbing walls (clip, zero velocity) the swarm piled up on x1 = -1.
     lower, upper = np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, 0.5])
     centre = np.array([0.98, -0.97, 0.45])
     rec = _Recorder(_sphere(centre))
     config = PSOConfig(max_iter=150, tol=0.0)
-    res = minimize(rec, lower, upper, config, rng=4)
+    res = minimize(rec, lower, upper, config, rng=seed)
     np.testing.assert_allclose(res.x, centre, atol=1e-4)
     pts = rec.points
     assert np.all(pts >= lower) and np.all(pts <= upper)
@@ -99,14 +101,13 @@ def test_optimum_outside_box_lands_on_bound() -> None:
     rec = _Recorder(_sphere(np.array([1.5, 0.2])))
     config = PSOConfig(max_iter=100, tol=0.0)
     res = minimize(rec, [-1.0, -1.0], [1.0, 1.0], config, rng=5)
-    assert res.x[0] == 1.0  # clipping puts particles exactly on the wall
-    np.testing.assert_allclose(res.x[1], 0.2, atol=1e-4)
+    np.testing.assert_allclose(res.x, [1.0, 0.2], atol=1e-4)
     assert np.all(np.abs(rec.points) <= 1.0)
 
 
 def test_fixed_coordinate_when_lower_equals_upper() -> None:
     rec = _Recorder(_sphere(np.array([0.3, 0.0])))
-    res = minimize(rec, [-1.0, 0.25], [1.0, 0.25], PSOConfig(max_iter=60), rng=6)
+    res = minimize(rec, [-1.0, 0.25], [1.0, 0.25], PSOConfig(max_iter=60, tol=0.0), rng=6)
     np.testing.assert_allclose(res.x, [0.3, 0.25], atol=1e-4)
     assert np.all(rec.points[:, 1] == 0.25)
 
@@ -252,7 +253,8 @@ def test_maximize_treats_minus_inf_as_worst() -> None:
         out[x[:, 0] > 0.5] = -np.inf
         return out
 
-    res = maximize(log_density, [-1.0, -1.0], [1.0, 1.0], PSOConfig(max_iter=60), rng=18)
+    config = PSOConfig(max_iter=80, tol=0.0)
+    res = maximize(log_density, [-1.0, -1.0], [1.0, 1.0], config, rng=18)
     assert np.isfinite(res.fun)
     np.testing.assert_allclose(res.x, [0.0, 0.0], atol=1e-4)
 
