@@ -16,8 +16,9 @@ SMOKE = """
 import pathlib, sys
 import gymnasium as gym, kopt_gym
 from kopt_gym.paths import ASSETS_DIR
-assert pathlib.Path(kopt_gym.__file__).resolve().is_relative_to(pathlib.Path(sys.prefix).resolve()), kopt_gym.__file__
-assert ASSETS_DIR.resolve().is_relative_to(pathlib.Path(sys.prefix).resolve()), ASSETS_DIR
+prefix = pathlib.Path(sys.prefix).resolve()
+assert pathlib.Path(kopt_gym.__file__).resolve().is_relative_to(prefix), kopt_gym.__file__
+assert ASSETS_DIR.resolve().is_relative_to(prefix), ASSETS_DIR
 for name in ("polyflap", "cylinder", "double_cylinder"):
     env = gym.make("kopt_gym/Push-v0", object=name)
     env.reset(seed=0)

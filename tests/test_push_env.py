@@ -126,7 +126,7 @@ def test_object_pushed_off_the_table_terminates_the_episode():
     env = make(object="cylinder", tracker_noise_scale=0.0)
     env.reset(seed=0, options={"object_pose": [0.7071, 0, 0, 0.7071, 0.44, 0.0, 0.435],
                                "finger_position": [0.38, 0.0, 0.42]})  # fmt: skip
-    for step in range(200):
+    for _ in range(200):
         _, _, terminated, truncated, info = env.step(np.array([1.0, 0.0, 0.0], np.float32))
         if terminated:
             break
