@@ -31,6 +31,22 @@ class MotionPredictor(abc.ABC):
         """Learn from recorded pushes; returns ``self``."""
 
     @abc.abstractmethod
+    def reset(self, object_start: np.ndarray, finger_start: np.ndarray) -> None:
+        """Start predicting from frames 0 and 1.
+
+        Args:
+            object_start: ``(2, 7)`` object poses at frames 0 and 1 (previous and current).
+            finger_start: ``(2, 7)`` finger poses at frames 0 and 1.
+        """
+
+    @abc.abstractmethod
+    def predict(self, finger_next: np.ndarray) -> np.ndarray:
+        """Object pose ``(7,)`` at the next frame, given the finger pose ``(7,)`` there.
+
+        The prediction becomes the current pose for the following call (no feedback from a
+        tracker: the paper's open-loop prediction).
+        """
+
     def rollout(self, object_start: np.ndarray, finger_poses: np.ndarray) -> np.ndarray:
         """Predict the whole object trajectory, feeding each prediction back (no filtering).
 
@@ -41,6 +57,14 @@ class MotionPredictor(abc.ABC):
         Returns:
             ``(T, 7)`` predicted object poses; rows 0 and 1 are ``object_start``.
         """
+        self._require_fitted()
+        start, finger = check_rollout_inputs(object_start, finger_poses)
+        self.reset(start, finger[:2])
+        out = np.empty((len(finger), 7))
+        out[:2] = start
+        for t in range(2, len(finger)):
+            out[t] = self.predict(finger[t])
+        return out
 
     @property
     @abc.abstractmethod
