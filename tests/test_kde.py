@@ -1,0 +1,125 @@
+"""The conditional KDE predictor: density maths on synthetic data, switching, persistence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kopt_gym.collection import collect_pushes
+from kopt_gym.dataset import TrajectoryDataset
+from kopt_gym.errors import CheckpointError, InvalidArgumentError, NotFittedError
+from kopt_gym.metrics import pose_l1_error
+from predictors.kde import ConditionalKDE, KDEConfig, KDEPredictor
+from predictors.pso import PSOConfig
+
+PSO = PSOConfig(n_particles=24, max_iter=30)
+
+
+def _mixture(n: int, seed: int = 0):
+    """y = 2x + 0.5 for 70 % of samples, else y = -1: the conditional mode is 2x + 0.5."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, (n, 1))
+    main = rng.random(n) < 0.7
+    y = np.where(main[:, None], 2 * x + 0.5, -1.0) + rng.normal(0, 0.05, (n, 1))
+    return x, y
+
+
+@pytest.mark.parametrize("x", [-0.1, 0.3, 0.8])
+def test_argmax_recovers_the_known_conditional_mode(x):
+    inputs, outputs = _mixture(4000)
+    kde = ConditionalKDE(inputs, outputs, scale=0.5, neighbours=None)
+    mode = kde.argmax(np.array([x]), PSO, np.random.default_rng(0))
+    assert mode[0] == pytest.approx(2 * x + 0.5, abs=0.08)
+
+
+def test_truncated_kernel_sum_agrees_with_the_exact_one():
+    inputs, outputs = _mixture(4000, seed=1)
+    exact = ConditionalKDE(inputs, outputs, scale=0.5, neighbours=None)
+    # 1000 of 4000 neighbours cover about +-3.5 input bandwidths here: the dropped samples have
+    # weights below exp(-6), so the conditional density (normalised over y) must agree.
+    truncated = ConditionalKDE(inputs, outputs, scale=0.5, neighbours=1000)
+    grid = np.linspace(-2, 2, 81)[:, None]
+    for x in (-0.5, 0.1, 0.7):
+        a = exact.log_density(grid, np.array([x]))
+        b = truncated.log_density(grid, np.array([x]))
+        a, b = a - a.max(), b - b.max()
+        near_mode = a > -3.0  # where the density matters for the argmax
+        np.testing.assert_allclose(b[near_mode], a[near_mode], atol=0.05)
+        rng = np.random.default_rng(0)
+        assert truncated.argmax(np.array([x]), PSO, rng)[0] == pytest.approx(
+            exact.argmax(np.array([x]), PSO, np.random.default_rng(0))[0], abs=0.03
+        )
+
+
+def test_bad_density_inputs_raise():
+    with pytest.raises(InvalidArgumentError, match="non-empty"):
+        ConditionalKDE(np.zeros((0, 2)), np.zeros((0, 1)))
+    with pytest.raises(InvalidArgumentError, match="orientation"):
+        KDEConfig(orientation="euler")
+
+
+@pytest.fixture(scope="module")
+def pushes(tmp_path_factory):
+    path = tmp_path_factory.mktemp("kde") / "push_polyflap.h5"
+    collect_pushes(path, "polyflap", episodes=6, seed=11, workers=2, progress=False)
+    with TrajectoryDataset.open(path) as dataset:
+        return list(dataset)
+
+
+@pytest.fixture(scope="module")
+def fitted(pushes):
+    return KDEPredictor("polyflap", KDEConfig(bandwidth_scale=0.7)).fit(pushes[:5])
+
+
+def test_collision_model_is_used_exactly_when_the_finger_touches(fitted, pushes):
+    test = pushes[5]
+    fitted.reset(test.tracked_object_pose[:2], test.finger_pose[:2])
+    checker = fitted.checker
+    for t in range(2, 120):
+        previous = fitted._state[1]
+        finger = fitted._state[2]
+        fitted.predict(test.finger_pose[t])
+        fingers = np.stack([finger, test.finger_pose[t, 4:]])
+        touching = bool(checker.check(previous, fingers).finger_contact.any())
+        assert fitted.last_model == ("collision" if touching else "free")
+    assert fitted.collision is not None and len(fitted.collision) > 0
+
+
+def test_rollout_beats_a_constant_pose_on_a_held_out_push(fitted, pushes):
+    test = pushes[5]
+    predicted = fitted.rollout(test.tracked_object_pose[:2], test.finger_pose)
+    assert predicted.shape == test.object_pose.shape
+    np.testing.assert_array_equal(predicted[:2], test.tracked_object_pose[:2])
+    constant = np.repeat(test.tracked_object_pose[:1], len(test), axis=0)
+    assert pose_l1_error(test.object_pose, predicted) < pose_l1_error(test.object_pose, constant)
+
+
+def test_save_load_round_trip_gives_the_same_rollout(fitted, pushes, tmp_path):
+    test = pushes[5]
+    path = fitted.save(tmp_path / "kde.npz")
+    loaded = KDEPredictor.load(path)
+    a = fitted.rollout(test.tracked_object_pose[:2], test.finger_pose[:60])
+    b = loaded.rollout(test.tracked_object_pose[:2], test.finger_pose[:60])
+    np.testing.assert_array_equal(a, b)
+
+
+def test_corrupt_or_missing_checkpoint_raises(tmp_path, fitted):
+    with pytest.raises(CheckpointError, match="not found"):
+        KDEPredictor.load(tmp_path / "missing.npz")
+    path = fitted.save(tmp_path / "kde.npz")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        KDEPredictor.load(path)
+
+
+def test_predicting_before_fitting_and_bad_training_data_raise(pushes):
+    predictor = KDEPredictor("polyflap")
+    with pytest.raises(NotFittedError, match="fit"):
+        predictor.rollout(pushes[0].tracked_object_pose[:2], pushes[0].finger_pose)
+    with pytest.raises(InvalidArgumentError, match="empty"):
+        predictor.fit([])
+    with pytest.raises(InvalidArgumentError, match="cylinder"):
+        KDEPredictor("cylinder").fit(pushes[:2])
+    with pytest.raises(InvalidArgumentError, match="unknown push object"):
+        KDEPredictor("teapot")
