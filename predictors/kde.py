@@ -28,7 +28,8 @@ Free model: orientation, height, previous change. Collision model: all blocks.
 
 Bandwidths are per dimension, ``scale * std_d * n^(-1 / (d + 4))`` (Scott's rule on the joint
 input-output space); unless given, ``scale`` is chosen from ``bandwidth_grid`` by the open-loop
-rollout error on held-out training pushes (20 %, at most 8, first ``selection_horizon`` frames). Kernel sums are truncated to the ``neighbours`` nearest
+rollout error on held-out training pushes (20 %, at most 8, first ``selection_horizon``
+frames). Kernel sums are truncated to the ``neighbours`` nearest
 training inputs (a KD-tree on bandwidth-scaled inputs); ``neighbours=None`` is the exact sum.
 """
 
@@ -228,8 +229,12 @@ class KDEPredictor(MotionPredictor):
         self.free: ConditionalKDE | None = None
         self.collision: ConditionalKDE | None = None
         self.selection: dict[str, Any] = {}
-        self._pso = PSOConfig(n_particles=self.config.pso_particles,
-                              max_iter=self.config.pso_iterations, tol=1e-6, patience=3)  # fmt: skip
+        self._pso = PSOConfig(
+            n_particles=self.config.pso_particles,
+            max_iter=self.config.pso_iterations,
+            tol=1e-6,
+            patience=3,
+        )
         self._rng = np.random.default_rng(self.config.seed)
         self._state: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.last_model: str = ""
@@ -362,9 +367,12 @@ class KDEPredictor(MotionPredictor):
     # -------------------------------------------------------------- persistence
     def save(self, path: str | os.PathLike) -> Path:
         self._require_fitted()
-        config = {"object_name": self.object_name, "kde": dataclasses.asdict(self.config),
-                  "selection": self.selection,
-                  "scales": {"free": self.free.scale, "collision": self.collision.scale}}  # fmt: skip
+        config = {
+            "object_name": self.object_name,
+            "kde": dataclasses.asdict(self.config),
+            "selection": self.selection,
+            "scales": {"free": self.free.scale, "collision": self.collision.scale},
+        }
         config["kde"]["bandwidth_grid"] = list(self.config.bandwidth_grid)
         arrays = {"free_in": self.free.inputs, "free_out": self.free.outputs,
                   "coll_in": self.collision.inputs, "coll_out": self.collision.outputs}  # fmt: skip
