@@ -20,7 +20,7 @@ setup:
 	$(PYTHON) -m pip install -q -e '.[dev]'
 
 bench: setup
-	$(PYTHON) scripts/collect.py --object all --episodes 6 --seed 0 --out runs/demo
+	$(PYTHON) scripts/bench_push.py --out runs/bench_push
 
 test: setup
 	$(PYTHON) -m pytest -q

@@ -125,9 +125,13 @@ class PhysicsPredictor(MotionPredictor):
         physics: starting parameters ``{"mass": kg, "friction": mu, "com": (3,) m}`` (missing
             keys: the scene's XML values). Used as is with ``tune=False``, as the tuner's start
             with ``tune=True``.
-        start_velocity: ``"finite_difference"`` (the change from frame 0 to 1 over 1/30 s) or
-            ``"zero"`` (start at rest; tracker jitter of a few mm becomes a spurious start speed
-            of 0.1-0.3 m/s under a finite difference).
+        start_velocity: ``"finite_difference"`` (the object's change from frame 0 to 1 over
+            1/30 s) or ``"zero"`` (the object starts at rest). From *tracked* frames a finite
+            difference turns a few mm of tracker jitter into a spurious start speed of
+            0.07-0.3 m/s: with the true parameters on 10 pushes per object it raised the
+            eq. (10) error against the true poses from 0.028 to 0.062 (polyflap), 0.089 to
+            0.29 (cylinder) and 0.088 to 0.38 (double cylinder; these roll away). The finger
+            always starts with its finite-difference velocity (its poses are exact).
         lag_compensation: lead the servo target by the servo's steady-state lag
             (``v kv / kp``, 0.2 mm at 4 cm/s) so the simulated finger, not its target, follows
             the given finger poses.
@@ -169,7 +173,6 @@ class PhysicsPredictor(MotionPredictor):
         self.start_velocity = start_velocity
         self.lag_compensation = bool(lag_compensation)
         self.progress = bool(progress)
-        self._loss = os.environ.get("PHYS_LOSS", "mean")
         self.name = "physics_tuned" if self.tune else "physics_default"
 
         # Noiseless tracker: info["object_pose"] is the simulated pose, and no noise is drawn.
@@ -262,16 +265,26 @@ class PhysicsPredictor(MotionPredictor):
     def fit(self, trajectories: TrajectoryDataset | Sequence[Trajectory]) -> PhysicsPredictor:
         """Check the pushes are of this object; with ``tune=True`` also fit the parameters.
 
-        Tuning minimises the mean eq. (10) error between rollouts (from the tracked frames 0-1,
-        finger replayed) and the tracked poses of ``tune_pushes`` pushes over the box
-        ``bounds``, with scipy's bounded Nelder-Mead in coordinates scaled to [0, 1] (mass on a
-        log scale), starting from ``physics`` with a simplex spanning a quarter of the box. A
-        contact simulation's error is piecewise smooth in the parameters at best, so no
-        gradients; Nelder-Mead moves after ``n + 1 = 6`` evaluations, where Powell's line
-        searches spend ~10 per direction and differential evolution ~10 n per generation,
-        more than the whole budget. The run stops after exactly ``tune_max_evals`` evaluations
-        (or when the simplex converges); the best parameters are kept, every evaluation is in
-        :attr:`tuning`.
+        Tuning minimises the mean eq. (10) error between rollouts (started from the tracked
+        frames 0-1, finger replayed) and the tracked poses of ``tune_pushes`` pushes, over the
+        box ``bounds``, with scipy's bounded Nelder-Mead in coordinates scaled to [0, 1] (mass
+        on a log scale). It starts from ``physics`` (clipped into the box) with a simplex
+        spanning a quarter of the box per parameter, and stops after exactly
+        ``tune_max_evals`` evaluations or when the simplex has shrunk; the best parameters are
+        kept and every evaluation is in :attr:`tuning`.
+
+        Why Nelder-Mead: contact makes the error rugged at small scales (a 0.1% friction change
+        can flip a polyflap push), so no gradients, and an evaluation costs a few seconds, so
+        the budget is tens of evaluations. Nelder-Mead moves after ``k + 1`` evaluations;
+        Powell's Brent line searches take ~10 per direction and differential evolution
+        ~10 k per generation. Measured on 6 polyflap pushes with hidden physics, 50
+        evaluations, 2 data seeds: training error Nelder-Mead 0.080 / 0.076, COBYQA
+        0.079 / 0.078, Powell 0.081 / 0.077, differential evolution 0.091 / 0.080, and no
+        consistent winner on held-out pushes; Nelder-Mead is the simplest of the equals.
+
+        Cost: one 331-frame rollout takes ~0.14 s for the polyflap (eight box contacts) and
+        ~0.075 s for the cylinders on one core, so the defaults (6 pushes x 60 evaluations)
+        take ~50-60 s and ~30 s per object. :attr:`tuning` records the time of each run.
         """
         trajs = as_trajectories(trajectories)
         others = sorted({t.object_name for t in trajs} - {self.object_name})
@@ -408,8 +421,7 @@ class PhysicsPredictor(MotionPredictor):
             if len(errors) >= self.tune_max_evals:
                 raise _BudgetSpent
             self.params = to_params(u)
-            per_push = self.push_errors(trajs)
-            error = float(np.median(per_push) if self._loss == "median" else np.mean(per_push))
+            error = self.evaluate(trajs)
             params.append(self.params.copy())
             errors.append(error)
             bar.update()
