@@ -12,7 +12,8 @@ parameters, never the data's (those live in ``Trajectory.physics`` and are not r
   by minimising the mean eq. (10) error with bounded Nelder-Mead (see :meth:`fit`).
 
 A rollout starts the simulated object at frame 1 with the velocity of the change from frame 0
-and drives the finger's servo along the given finger poses, one 1/30 s env step per frame.
+(or at rest, ``start_velocity="zero"``) and drives the finger's servo along the given finger
+poses, one 1/30 s env step per frame.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ import kopt_gym  # noqa: F401  (registers the envs)
 from kopt_gym.collection import PUSH_ENV_ID
 from kopt_gym.dataset import Trajectory, TrajectoryDataset
 from kopt_gym.envs.push import PUSH_OBJECTS
-from kopt_gym.errors import CheckpointError, InvalidArgumentError, NotFittedError
+from kopt_gym.errors import CheckpointError, InvalidArgumentError
 from kopt_gym.metrics import pose_l1_error
 from kopt_gym.paths import PUSH_ASSETS_DIR
 from predictors.base import MotionPredictor, as_trajectories, check_rollout_inputs
@@ -343,7 +344,7 @@ class PhysicsPredictor(MotionPredictor):
         """Step the simulation one frame with the servo target moved to ``finger_next``."""
         self._require_fitted()
         if not self._started:
-            raise NotFittedError("call reset(object_start, finger_start) before predict()")
+            raise InvalidArgumentError("call reset(object_start, finger_start) before predict")
         finger = np.asarray(finger_next, dtype=float)
         if finger.shape != (7,) or not np.isfinite(finger).all():
             raise InvalidArgumentError(

@@ -194,7 +194,7 @@ def test_use_before_fit_or_reset_raises(noisy_pushes):
     with pytest.raises(NotFittedError):
         predictor.save("unused.npz")
     predictor.fit(noisy_pushes)
-    with pytest.raises(NotFittedError, match="reset"):
+    with pytest.raises(InvalidArgumentError, match="reset"):
         predictor.predict(push.finger_pose[2])
 
 

@@ -21,8 +21,10 @@
     <default class="finger_collision">
       <geom contype="2" conaffinity="2" group="3" friction="0.3 0.005 0.0001"/>
     </default>
+    <!-- solref 5 ms (MuJoCo's default is 20 ms): stiffer contacts, so a finger pressing down on
+         an object sinks it < 1 mm into the table instead of several mm. -->
     <default class="object_collision">
-      <geom contype="3" conaffinity="3" group="3" condim="6"/>
+      <geom contype="3" conaffinity="3" group="3" condim="6" solref="0.005 1"/>
     </default>
     <default class="finger_slide">
       <joint type="slide" limited="false" damping="0" armature="0"/>
