@@ -15,6 +15,7 @@ from tqdm.auto import tqdm
 
 from kopt_gym.dataset import DatasetMetadata, Trajectory, TrajectoryWriter
 from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.io import to_jsonable
 
 __all__ = ["PUSH_ENV_ID", "episode_seed", "record_push", "collect_pushes", "push_dataset_path"]
 
@@ -144,11 +145,11 @@ def collect_pushes(
     probe = gym.make(PUSH_ENV_ID, **env_kwargs)
     metadata = DatasetMetadata(
         env_id=PUSH_ENV_ID,
-        env_kwargs=_jsonable(env_kwargs),
+        env_kwargs=to_jsonable(env_kwargs),
         dt=float(probe.unwrapped.dt),
         extra={
             "policy": "baselines.RandomPushPolicy",
-            "policy_kwargs": _jsonable(policy_kwargs),
+            "policy_kwargs": to_jsonable(policy_kwargs),
             "seed": seed,
             "min_contact_frames": min_contact_frames,
         },
@@ -167,17 +168,3 @@ def collect_pushes(
     if progress and redraws:
         tqdm.write(f"{object_name}: re-drew {redraws} pushes that did not touch the object")
     return Path(out_path)
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple | np.ndarray):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    if hasattr(value, "__dataclass_fields__"):
-        import dataclasses
-
-        return _jsonable(dataclasses.asdict(value))
-    return value

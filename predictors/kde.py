@@ -50,6 +50,7 @@ from kopt_gym.collision import CollisionChecker
 from kopt_gym.dataset import Trajectory, TrajectoryDataset
 from kopt_gym.envs.push import TABLE_HEIGHT, make_push_checker
 from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.io import to_jsonable
 from predictors.base import MotionPredictor, as_trajectories
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 from predictors.pso import PSOConfig, minimize
@@ -376,7 +377,7 @@ class KDEPredictor(MotionPredictor):
         config["kde"]["bandwidth_grid"] = list(self.config.bandwidth_grid)
         arrays = {"free_in": self.free.inputs, "free_out": self.free.outputs,
                   "coll_in": self.collision.inputs, "coll_out": self.collision.outputs}  # fmt: skip
-        return save_checkpoint(path, "kde", _VERSION, _jsonable(config), arrays)
+        return save_checkpoint(path, "kde", _VERSION, to_jsonable(config), arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike, optimizer=None) -> KDEPredictor:
@@ -389,13 +390,3 @@ class KDEPredictor(MotionPredictor):
         predictor._build(pairs, config["scales"])
         predictor.selection = config.get("selection", {})
         return predictor
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value

@@ -34,6 +34,7 @@ from kopt_gym.collection import collect_pushes, push_dataset_path
 from kopt_gym.dataset import Trajectory, TrajectoryDataset
 from kopt_gym.envs.push import PUSH_OBJECTS, make_push_checker
 from kopt_gym.errors import DatasetError
+from kopt_gym.io import to_jsonable
 from predictors.base import MotionPredictor
 from predictors.kde import KDEConfig, KDEPredictor
 from predictors.kinematic import KinematicOptimizer
@@ -249,10 +250,10 @@ def run_object(
     results["hidden_physics"] = physics
     results["timings_s"] = timings
     if "physics_tuned" in predictors:
-        results["physics_tuned_params"] = _jsonable(predictors["physics_tuned"].physics)
+        results["physics_tuned_params"] = to_jsonable(predictors["physics_tuned"].physics)
     kde_fitted = predictors.get("kde")
     if kde_fitted is not None:
-        results["kde_bandwidth"] = _jsonable(kde_fitted.selection)
+        results["kde_bandwidth"] = to_jsonable(kde_fitted.selection)
     results["snapshot"] = {
         "seed": test[0].seed,
         "tracked": test[0].tracked_object_pose.tolist(),
@@ -262,15 +263,3 @@ def run_object(
         "points": points.tolist(),
     }
     return results
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
