@@ -16,6 +16,7 @@ from kopt_gym.errors import (
 )
 from kopt_gym.registration import ENV_IDS, register_envs
 from kopt_gym.tracker import SimulatedTracker, TrackerNoise
+from kopt_gym.wrappers import PredictionObserver
 
 try:
     __version__ = version("kopt-gym")
@@ -31,6 +32,7 @@ __all__ = [
     "geometry",
     "TrackerNoise",
     "SimulatedTracker",
+    "PredictionObserver",
     "KoptGymError",
     "InvalidArgumentError",
     "DatasetError",
