@@ -9,6 +9,8 @@ __all__ = ["ENV_IDS", "register_envs"]
 # id -> (entry point, max_episode_steps)
 _ENVS = {
     "kopt_gym/Push-v0": ("kopt_gym.envs.push:PushEnv", 330),  # 11 s at 30 Hz, the paper's push
+    # 8 s at 25 Hz: twice the hand report's 100-step (4 s) sequences.
+    "kopt_gym/ShadowHandTrack-v0": ("kopt_gym.envs.shadow_hand:ShadowHandTrackEnv", 200),
 }
 ENV_IDS = tuple(_ENVS)
 

@@ -20,7 +20,6 @@ if TYPE_CHECKING:  # at run time predictors would be a cyclic import (predictors
 __all__ = ["PredictionObserver"]
 
 _SOURCE_KEYS = {"tracked": "tracked_object_pose", "true": "object_pose"}
-_FINGER_KEY = "finger_pose"
 # Modes whose frame is a colour image; a translucent ghost would corrupt a depth image.
 _GHOST_MODES = ("rgb_array", "rgbd_tuple", "human")
 # Geoms the scene can draw from type and size alone; others are drawn as their bounding box.
@@ -43,10 +42,12 @@ class PredictionObserver(gym.Wrapper):
     At ``reset`` the predictor starts from the reset info with the object at rest: the object
     pose of frame 0 (``info["tracked_object_pose"]`` for ``source="tracked"``, the true
     ``info["object_pose"]`` for ``source="true"``) is used as both frames 0 and 1, and so is the
-    finger pose ``info["finger_pose"]``. After every ``step`` the wrapper calls
-    ``predictor.predict(info["finger_pose"])``, feeding nothing back from the env (the papers'
-    open-loop prediction), and stores the predicted object pose in ``info[info_key]``; the reset
-    info holds the start pose there. The env's observations, rewards and physics are unchanged.
+    manipulator's state ``info[manipulator_key]`` (the finger pose ``info["finger_pose"]`` by
+    default; the hand's ``info["joint_angles"]`` for ``kopt_gym/ShadowHandTrack-v0``). After
+    every ``step`` the wrapper calls ``predictor.predict(info[manipulator_key])``, feeding
+    nothing back from the env (the papers' open-loop prediction), and stores the predicted
+    object pose in ``info[info_key]``; the reset info holds the start pose there. The env's
+    observations, rewards and physics are unchanged.
 
     Poses are ``(7,) [qw qx qy qz x y z]`` in the world frame, positions in m; an object pose is
     the pose of the frame of the MuJoCo body ``"object"`` (the frame its geoms'
@@ -66,13 +67,17 @@ class PredictionObserver(gym.Wrapper):
     wrapper for a frame with it.
 
     Args:
-        env: an env whose ``reset`` and ``step`` info hold ``finger_pose`` and the ``source``
-            pose (e.g. ``kopt_gym/Push-v0``); for ``ghost=True`` a Gymnasium ``MujocoEnv``.
+        env: an env whose ``reset`` and ``step`` info hold ``manipulator_key`` and the
+            ``source`` pose (e.g. ``kopt_gym/Push-v0``, or ``kopt_gym/ShadowHandTrack-v0`` with
+            ``source="true"``); for ``ghost=True`` a Gymnasium ``MujocoEnv``.
         predictor: a fitted :class:`predictors.base.MotionPredictor`.
         source: ``"tracked"`` (start from the tracker's pose, as a robot would) or ``"true"``.
         ghost: draw the prediction in ``render()``.
         ghost_rgba: colour and opacity of the ghost.
         info_key: the info key the prediction is stored under.
+        manipulator_key: the info key of the manipulator's state given to the predictor: a
+            ``(7,)`` pose for ``"finger_pose"``, else any finite 1-D vector of a fixed size
+            (e.g. ``"joint_angles"``, the hand's ``(24,)`` joint angles in rad).
 
     Raises:
         NotFittedError: the predictor is not fitted.
@@ -88,6 +93,7 @@ class PredictionObserver(gym.Wrapper):
         ghost: bool = True,
         ghost_rgba: Sequence[float] = (0.1, 0.8, 0.2, 0.35),
         info_key: str = "predicted_object_pose",
+        manipulator_key: str = "finger_pose",
     ) -> None:
         super().__init__(env)
         for method in ("reset", "predict"):
@@ -109,6 +115,10 @@ class PredictionObserver(gym.Wrapper):
             )
         if not (isinstance(info_key, str) and info_key):
             raise InvalidArgumentError(f"info_key must be a non-empty string, got {info_key!r}")
+        if not (isinstance(manipulator_key, str) and manipulator_key):
+            raise InvalidArgumentError(
+                f"manipulator_key must be a non-empty string, got {manipulator_key!r}"
+            )
         rgba = np.asarray(ghost_rgba, dtype=np.float32)
         if rgba.shape != (4,) or not ((rgba >= 0) & (rgba <= 1)).all():  # NaN fails too
             raise InvalidArgumentError(
@@ -120,6 +130,8 @@ class PredictionObserver(gym.Wrapper):
         self.ghost = bool(ghost)
         self.ghost_rgba = rgba
         self.info_key = info_key
+        self.manipulator_key = manipulator_key
+        self._manipulator_size: int | None = None  # fixed at reset unless a (7,) pose
         self._object_key = _SOURCE_KEYS[source]
         self._prediction: np.ndarray | None = None  # (7,) latest predicted object pose
         if self.ghost:
@@ -133,9 +145,9 @@ class PredictionObserver(gym.Wrapper):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         info = dict(info)  # add our key without touching a dict the env may keep
-        object_pose, finger_pose = self._poses(info, "reset")
+        object_pose, manipulator = self._poses(info, "reset")
         # Frame 0 twice: the object is at rest when the episode starts.
-        self.predictor.reset(np.stack([object_pose] * 2), np.stack([finger_pose] * 2))
+        self.predictor.reset(np.stack([object_pose] * 2), np.stack([manipulator] * 2))
         self._prediction = object_pose
         info[self.info_key] = object_pose.copy()
         return obs, info
@@ -145,8 +157,8 @@ class PredictionObserver(gym.Wrapper):
             raise ResetNeeded("call reset() before step(): the predictor starts at reset")
         obs, reward, terminated, truncated, info = self.env.step(action)
         info = dict(info)
-        finger_pose = self._pose(info, _FINGER_KEY, "step")
-        prediction = np.array(self.predictor.predict(finger_pose), dtype=float)
+        manipulator = self._manipulator(info, "step")
+        prediction = np.array(self.predictor.predict(manipulator), dtype=float)
         if prediction.shape != (7,):
             raise InvalidArgumentError(
                 f"{type(self.predictor).__name__}.predict returned shape {prediction.shape}; "
@@ -178,10 +190,31 @@ class PredictionObserver(gym.Wrapper):
 
     # ------------------------------------------------------------------ internals
     def _poses(self, info: dict[str, Any], where: str) -> tuple[np.ndarray, np.ndarray]:
-        missing = [k for k in (self._object_key, _FINGER_KEY) if k not in info]
+        missing = [k for k in (self._object_key, self.manipulator_key) if k not in info]
         if missing:
             raise InvalidArgumentError(self._missing_message(missing, info, where))
-        return self._pose(info, self._object_key, where), self._pose(info, _FINGER_KEY, where)
+        self._manipulator_size = None
+        object_pose = self._pose(info, self._object_key, where)
+        manipulator = self._manipulator(info, where)
+        self._manipulator_size = manipulator.size
+        return object_pose, manipulator
+
+    def _manipulator(self, info: dict[str, Any], where: str) -> np.ndarray:
+        """``info[manipulator_key]``: a (7,) pose for ``finger_pose``, else a finite vector of
+        the size it had at reset."""
+        key = self.manipulator_key
+        if key == "finger_pose":
+            return self._pose(info, key, where)
+        if key not in info:
+            raise InvalidArgumentError(self._missing_message([key], info, where))
+        value = np.array(info[key], dtype=float).reshape(-1)
+        size = self._manipulator_size
+        if not (value.size and np.isfinite(value).all()) or size not in (None, value.size):
+            expected = "a non-empty" if size is None else f"a ({size},)"
+            raise InvalidArgumentError(
+                f"info[{key!r}] from {where} must be {expected} finite vector, got {info[key]!r}"
+            )
+        return value
 
     def _pose(self, info: dict[str, Any], key: str, where: str) -> np.ndarray:
         if key not in info:
@@ -198,9 +231,10 @@ class PredictionObserver(gym.Wrapper):
         env_name = self.env.spec.id if self.env.spec is not None else type(self.env).__name__
         return (
             f"PredictionObserver(source={self.source!r}) needs info keys "
-            f"{[self._object_key, _FINGER_KEY]} from {where}, but the info of {env_name} lacks "
-            f"{missing} (it has {sorted(map(str, info))}); wrap an env that reports object and "
-            "finger poses, such as kopt_gym/Push-v0"
+            f"{[self._object_key, self.manipulator_key]} from {where}, but the info of "
+            f"{env_name} lacks {missing} (it has {sorted(map(str, info))}); wrap an env that "
+            "reports object and manipulator poses, such as kopt_gym/Push-v0, or choose "
+            "source and manipulator_key to match the env's info"
         )
 
     def _ghost_markers(self, object_pose: np.ndarray) -> list[dict[str, Any]]:
