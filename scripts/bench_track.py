@@ -224,7 +224,8 @@ def main(argv: list[str] | None = None) -> dict:
         iqr = r["pos_mm"]["100"]["iqr"]
         print(f"| {name} | {pos} | {iqr[0]:.1f}-{iqr[1]:.1f} | "
               f"{r['rot_deg']['100']['median']:.1f} | {r['adds_mm']['100']['median']:.1f} | "
-              f"{r['one_step']['pos_mm']['100']['median']:.2f} | {latency[name]:.3f} |")  # fmt: skip
+              f"{r['one_step']['pos_mm']['100']['median']:.2f} | "
+              f"{latency[name]:.3f} |")  # fmt: skip
     print(f"\nenv step (same run): {env_step_ms:.3f} ms")
 
     mlp_final = {k: v for k, v in results.items() if k.startswith("mlp") and k.endswith(
