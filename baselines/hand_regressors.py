@@ -30,6 +30,7 @@ __all__ = ["ConstantPose", "RigidGrasp", "LinearRegression", "PolynomialRegressi
 
 
 def _check(joints_prev, joints, object_prev) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validated float arrays (NaN object poses are allowed: diverged tracks stay NaN)."""
     jp, j, op = (np.asarray(a, dtype=np.float64) for a in (joints_prev, joints, object_prev))
     if jp.ndim != 2 or jp.shape[1] != 24 or j.shape != jp.shape or op.shape != (len(jp), 7):
         raise InvalidArgumentError(
@@ -120,9 +121,21 @@ class LinearRegression:
         if self.weights is None:
             raise NotFittedError(f"{type(self).__name__} is not fitted; call fit(pairs) first")
         jp, j, op = _check(joints_prev, joints, object_prev)
-        x = (self._expand(features(jp, j, op)) - self.mean) / self.std
-        delta = np.concatenate([x, np.ones((len(x), 1))], axis=1) @ self.weights
-        return apply_update(op, delta, self.update)
+        with np.errstate(over="ignore", invalid="ignore"):
+            x = (self._expand(features(jp, j, op)) - self.mean) / self.std
+            delta = np.concatenate([x, np.ones((len(x), 1))], axis=1) @ self.weights
+        # Fed its own predictions, a polynomial can leave its training range and blow up:
+        # such rows come back as NaN (diverged) instead of raising.
+        quat_norm = np.linalg.norm(
+            (op[:, :4] if self.update == "add" else 0) + delta[:, :4], axis=1
+        )
+        bad = ~np.isfinite(delta).all(axis=1) | ~(quat_norm > 1e-9) | (quat_norm > 1e6)
+        delta[bad] = 0.0
+        if self.update == "se3":
+            delta[bad, 0] = 1.0
+        out = apply_update(op, delta, self.update)
+        out[bad] = np.nan
+        return out
 
 
 class PolynomialRegression(LinearRegression):

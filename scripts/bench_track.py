@@ -66,33 +66,47 @@ def _held_out_episodes(dataset: PairDataset, rows: np.ndarray, steps: int, limit
 
 
 def _track(model, joints: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Open-loop and teacher-forced predictions (E, T+1, 7), batched over episodes."""
-    open_loop = np.empty_like(poses)
+    """Open-loop and teacher-forced predictions (E, T+1, 7), batched over episodes.
+
+    An episode whose open-loop prediction diverges (non-finite) stays NaN from then on.
+    """
+    open_loop = np.full_like(poses, np.nan)
     forced = np.empty_like(poses)
     open_loop[:, 0] = forced[:, 0] = poses[:, 0]
     for t in range(1, poses.shape[1]):
-        open_loop[:, t] = model.predict_batch(joints[:, t - 1], joints[:, t], open_loop[:, t - 1])
+        alive = np.isfinite(open_loop[:, t - 1]).all(axis=1)
+        if alive.any():
+            open_loop[alive, t] = model.predict_batch(
+                joints[alive, t - 1], joints[alive, t], open_loop[alive, t - 1]
+            )
         forced[:, t] = model.predict_batch(joints[:, t - 1], joints[:, t], poses[:, t - 1])
     return open_loop, forced
 
 
 def _errors(truth: np.ndarray, pred: np.ndarray, points: np.ndarray) -> dict[str, dict]:
-    """Per horizon: median and IQR over episodes of position, rotation and ADD-S errors."""
+    """Per horizon: median and IQR over episodes of position, rotation and ADD-S errors
+    (a diverged episode counts as an infinite error)."""
     out: dict[str, dict] = {"pos_mm": {}, "rot_deg": {}, "adds_mm": {}}
     for t in HORIZONS:
-        values = {
-            "pos_mm": metrics.position_error_mm(truth[:, t], pred[:, t]),
-            "rot_deg": metrics.rotation_error_deg(truth[:, t], pred[:, t]),
-            "adds_mm": metrics.adds_mm(truth[:, t], pred[:, t], points),
-        }
+        ok = np.isfinite(pred[:, t]).all(axis=1)
+        values = {key: np.full(len(pred), np.inf) for key in out}
+        if ok.any():
+            values["pos_mm"][ok] = metrics.position_error_mm(truth[ok, t], pred[ok, t])
+            values["rot_deg"][ok] = metrics.rotation_error_deg(truth[ok, t], pred[ok, t])
+            values["adds_mm"][ok] = metrics.adds_mm(truth[ok, t], pred[ok, t], points)
         for key, v in values.items():
-            q25, q50, q75 = np.percentile(v, [25, 50, 75])
-            out[key][str(t)] = {"median": float(q50), "iqr": [float(q25), float(q75)]}
+            q25, q50, q75 = np.percentile(v, [25, 50, 75], method="nearest")  # inf-safe
+            out[key][str(t)] = {"median": float(q50), "iqr": [float(q25), float(q75)],
+                                "diverged": int((~ok).sum())}  # fmt: skip
     return out
 
 
 def _curve(truth: np.ndarray, pred: np.ndarray) -> list[float]:
-    return np.median(metrics.position_error_mm(truth, pred), axis=0).tolist()
+    """Median open-loop position error (mm) per step; diverged episodes count as infinite."""
+    error = np.full(pred.shape[:2], np.inf)
+    ok = np.isfinite(pred).all(axis=2)
+    error[ok] = metrics.position_error_mm(truth[ok], pred[ok])
+    return np.median(error, axis=0).tolist()
 
 
 def _latency_ms(model, joints: np.ndarray, poses: np.ndarray, calls: int = 2000) -> float:
