@@ -171,11 +171,15 @@ class JointOffset(MotionPredictor):
         return self.gain is not None
 
     def save(self, path: str | os.PathLike) -> Path:
-        raise NotImplementedError
+        np.savez(path, gain=self.gain, offset=self.offset)
+        return Path(path)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> JointOffset:
-        raise NotImplementedError
+        with np.load(path) as data:
+            predictor = cls()
+            predictor.gain, predictor.offset = float(data["gain"]), data["offset"]
+        return predictor
 
 
 def test_prediction_observer_feeds_joint_angles_and_draws_a_green_ghost(make_hand):

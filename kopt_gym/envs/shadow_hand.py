@@ -179,7 +179,7 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
                 **DEFAULT_CAMERA_CONFIG,
                 "lookat": DEFAULT_CAMERA_CONFIG["lookat"].copy(),
             }
-        # A placeholder space: the joint ranges are known only once the model is loaded.
+        # The observation space needs the joint ranges, known once the model is loaded below.
         MujocoEnv.__init__(
             self,
             _scene_path(object),
