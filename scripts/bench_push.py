@@ -194,8 +194,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--train", type=int, default=50)
     parser.add_argument("--test", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--quick", action="store_true",
-                        help="12 training and 4 test pushes, small tuning budget (~2 min)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="12 training and 4 test pushes, small tuning budget (~2 min)",
+    )
     parser.add_argument("--out", type=Path, default=Path("runs/bench_push"),
                         help="datasets, per-object results and figures")  # fmt: skip
     parser.add_argument("--json", type=Path, default=None, help="results JSON (default OUT/...)")
