@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib.resources
+import importlib.util
 import math
+from pathlib import Path
 from typing import Any
 
 import mujoco
@@ -64,7 +65,15 @@ HAND_OBJECTS: dict[str, HandObject] = {
 
 
 def _scene_path(object: str) -> str:
-    root = importlib.resources.files("gymnasium_robotics") / "envs/assets/hand"
+    # find_spec locates the installed package without running its __init__ (which registers
+    # gymnasium-robotics' own envs and prints deprecation notices).
+    spec = importlib.util.find_spec("gymnasium_robotics")
+    if spec is None or not spec.submodule_search_locations:
+        raise InvalidArgumentError(
+            "gymnasium-robotics is not installed; `pip install gymnasium-robotics` (its Shadow "
+            "hand assets are used by ShadowHandTrack-v0)"
+        )
+    root = Path(spec.submodule_search_locations[0]) / "envs" / "assets" / "hand"
     return str(root / HAND_OBJECTS[object].scene)
 
 
