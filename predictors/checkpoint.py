@@ -20,7 +20,7 @@ import numpy as np
 from kopt_gym.errors import CheckpointError
 from kopt_gym.io import atomic_path
 
-__all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint"]
+__all__ = ["CHECKPOINT_FORMAT", "save_checkpoint", "load_checkpoint", "check_header"]
 
 CHECKPOINT_FORMAT = "kopt_gym.checkpoint"
 
@@ -61,8 +61,14 @@ def load_checkpoint(
             }
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
         raise CheckpointError(f"checkpoint {path} is corrupt or truncated ({exc}); {fix}") from exc
-    if not isinstance(header, dict) or header.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path} is not a kopt-gym checkpoint; {fix}")
+    check_header(path, header, CHECKPOINT_FORMAT, kind, version, fix)
+    return header["config"], arrays
+
+
+def check_header(path: Path, header: Any, fmt: str, kind: str, version: int, fix: str) -> None:
+    """Raise :class:`CheckpointError` unless ``header`` has this format, kind and version."""
+    if not isinstance(header, dict) or header.get("format") != fmt:
+        raise CheckpointError(f"{path} is not a kopt-gym checkpoint ({fmt}); {fix}")
     if header.get("kind") != kind:
         raise CheckpointError(
             f"{path} holds a {header.get('kind')!r} model, not {kind!r}; load it with that "
@@ -73,4 +79,3 @@ def load_checkpoint(
             f"{path} has {kind} checkpoint version {header.get('version')}, this code reads "
             f"version {version}; {fix}"
         )
-    return header["config"], arrays

@@ -45,6 +45,7 @@ from kopt_gym.errors import CheckpointError, InvalidArgumentError
 from kopt_gym.hand_pairs import N_JOINTS, PairDataset, shuffled_order
 from kopt_gym.io import atomic_path
 from predictors.base import MotionPredictor
+from predictors.checkpoint import check_header
 
 __all__ = [
     "INPUT_DIM",
@@ -580,18 +581,7 @@ class MLPPredictor(MotionPredictor):
             ckpt = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as e:  # torch raises RuntimeError, UnpicklingError, EOFError, ...
             raise CheckpointError(f"checkpoint {path} is corrupt or truncated ({e}); {fix}") from e
-        if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"{path} is not a kopt-gym torch checkpoint; {fix}")
-        if ckpt.get("kind") != CHECKPOINT_KIND:
-            raise CheckpointError(
-                f"{path} holds a {ckpt.get('kind')!r} model, not {CHECKPOINT_KIND!r}; load it "
-                "with that predictor's load()"
-            )
-        if ckpt.get("version") != CHECKPOINT_VERSION:
-            raise CheckpointError(
-                f"{path} has mlp checkpoint version {ckpt.get('version')}, this code reads "
-                f"version {CHECKPOINT_VERSION}; {fix}"
-            )
+        check_header(path, ckpt, CHECKPOINT_FORMAT, CHECKPOINT_KIND, CHECKPOINT_VERSION, fix)
         try:
             cfg = dict(ckpt["config"])
             model = cls(**cfg, device=device)
