@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["ASSETS_DIR", "PUSH_ASSETS_DIR"]
+__all__ = ["ASSETS_DIR", "PUSH_ASSETS_DIR", "HANDOVER_ASSETS_DIR"]
 
 
 def _find_assets_dir() -> Path:
@@ -22,3 +22,4 @@ def _find_assets_dir() -> Path:
 
 ASSETS_DIR = _find_assets_dir()
 PUSH_ASSETS_DIR = ASSETS_DIR / "push"
+HANDOVER_ASSETS_DIR = ASSETS_DIR / "handover"

@@ -11,6 +11,8 @@ _ENVS = {
     "kopt_gym/Push-v0": ("kopt_gym.envs.push:PushEnv", 330),  # 11 s at 30 Hz, the paper's push
     # 8 s at 25 Hz: twice the hand report's 100-step (4 s) sequences.
     "kopt_gym/ShadowHandTrack-v0": ("kopt_gym.envs.shadow_hand:ShadowHandTrackEnv", 200),
+    # 30 s at 30 Hz: the paper's handover trials ran about half a minute.
+    "kopt_gym/Handover-v0": ("kopt_gym.envs.handover.env:HandoverEnv", 900),
 }
 ENV_IDS = tuple(_ENVS)
 

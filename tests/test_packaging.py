@@ -23,6 +23,9 @@ for name in ("polyflap", "cylinder", "double_cylinder"):
     env = gym.make("kopt_gym/Push-v0", object=name)
     env.reset(seed=0)
     env.step(env.action_space.sample())
+env = gym.make("kopt_gym/Handover-v0", object="lego_toy")
+env.reset(seed=0)
+env.step(env.action_space.sample())
 import baselines, predictors
 print("ok", kopt_gym.__version__)
 """

@@ -1,0 +1,710 @@
+"""What a grasp planner needs of the arm, without stepping the env: batched forward kinematics,
+the tool frame, joint limits and a batched collision query.
+
+:class:`ArmKinematics` reads the kinematic tree from an ``MjModel`` (body offsets, joint axes and
+anchors, ``qpos0``) and evaluates it for a batch of joint vectors with numpy: one pass down the
+chain, each step one GEMM over the batch plus a rotation about the joint axis, so thousands of
+configurations cost a few milliseconds (``mj_kinematics`` works on one ``MjData`` at a time; a
+Python loop over it is the reference ``scripts/bench_handover_arm.py`` compares against). It
+reproduces ``mj_kinematics`` to float precision (tested).
+
+:class:`ArmCollisionChecker` approximates every moving link of the arm and gripper by spheres
+that cover its collision geometry (fitted once from the model: slabs along each geom's principal
+axis, each sphere enclosing the convex hull's surface in its slab), and checks a batch of
+configurations against
+
+- the table (the scene's ``table`` box geom; the floor plane),
+- the person's hand and forearm (capsules and a box, rigidly attached to the object's bottom, so
+  placed by the object pose),
+- the object, given as a point cloud in its body frame (the scanned partial cloud the planner
+  sees, or true surface points) at a given object pose: distance from each sphere to the nearest
+  point (a KD-tree, after a bounding-sphere broad phase),
+- the arm itself (link pairs at least two joints apart, minus sphere pairs that always or never
+  overlap).
+
+Clearances are signed distances in m (negative: penetration). Frames: world.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import math
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+from scipy.spatial import ConvexHull, cKDTree
+from scipy.spatial.transform import Rotation
+
+from kopt_gym import geometry
+from kopt_gym.collision import SurfacePoints
+from kopt_gym.envs.handover import robot
+from kopt_gym.envs.handover.objects import check_object, object_surface
+from kopt_gym.envs.handover.scene import (
+    ROBOT_PREFIX,
+    PersonGeom,
+    build_scene,
+    grip_offset,
+    person_hand_geoms,
+)
+from kopt_gym.errors import InvalidArgumentError
+
+__all__ = [
+    "ArmKinematics",
+    "FKResult",
+    "LinkSpheres",
+    "fit_link_spheres",
+    "ArmCollisionChecker",
+    "ArmClearance",
+    "SELF_PAIR_CANDIDATES",
+    "make_arm_checker",
+]
+
+
+def _quat_to_matrix(quat: np.ndarray) -> np.ndarray:
+    out = np.empty(9)
+    mujoco.mju_quat2Mat(out, np.asarray(quat, dtype=float))
+    return out.reshape(3, 3)
+
+
+def _matrices_to_quats(matrices: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(B, 3, 3)`` -> unit quaternions ``(B, 4)`` [w x y z] with w >= 0.
+
+    Shepperd's method, vectorised: each matrix uses the largest of the four candidate
+    denominators (scipy's from_matrix also re-orthogonalises, several times slower)."""
+    m = matrices
+    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    cand = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)  # (B, 4)
+    pick = np.argmax(cand, axis=1)
+    quat = np.empty((len(m), 4))
+    for k in range(4):
+        rows = pick == k
+        if not rows.any():
+            continue
+        r = m[rows]
+        if k == 0:
+            t = np.sqrt(1.0 + tr[rows]) * 2
+            q = [0.25 * t, (r[:, 2, 1] - r[:, 1, 2]) / t, (r[:, 0, 2] - r[:, 2, 0]) / t,
+                 (r[:, 1, 0] - r[:, 0, 1]) / t]  # fmt: skip
+        else:
+            i = k - 1
+            j, n = (i + 1) % 3, (i + 2) % 3
+            t = np.sqrt(1.0 + r[:, i, i] - r[:, j, j] - r[:, n, n]) * 2
+            v = [None, None, None]
+            v[i] = 0.25 * t
+            v[j] = (r[:, j, i] + r[:, i, j]) / t
+            v[n] = (r[:, n, i] + r[:, i, n]) / t
+            q = [(r[:, n, j] - r[:, j, n]) / t, *v]
+        quat[rows] = np.stack(q, axis=1)
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    return np.where(quat[:, :1] < 0, -quat, quat)
+
+
+class FKResult(NamedTuple):
+    """Forward kinematics of a batch of ``B`` configurations (world frame, m).
+
+    Attributes:
+        positions: ``(B, L, 3)`` origins of the chain's bodies (:attr:`ArmKinematics.bodies`).
+        rotations: ``(B, L, 3, 3)`` their orientations (columns: body axes in the world).
+        tool: ``(B, 7)`` tool-frame poses ``[qw qx qy qz x y z]``.
+    """
+
+    positions: np.ndarray
+    rotations: np.ndarray
+    tool: np.ndarray
+
+
+class ArmKinematics:
+    """Batched forward kinematics of the Panda as it sits in a model.
+
+    Args:
+        model: a model holding the Panda (the handover scene, or :func:`robot.panda_model`).
+        prefix: the name prefix the Panda was attached with (``"robot/"`` in the scene).
+
+    Attributes:
+        bodies: names of the chain's moving bodies, in kinematic order (link1..link7, fingers).
+        joint_limits: ``(7, 2)`` arm joint ranges (rad).
+        max_opening: the gripper's full stroke (m).
+        base_pose: ``(7,)`` world pose of the arm's base (link0).
+        tool_offset: ``(7,)`` pose of the tool frame in link7's frame.
+    """
+
+    def __init__(self, model: mujoco.MjModel, prefix: str = "") -> None:
+        self.prefix = prefix
+        names = [*robot.ARM_BODIES, *robot.FINGER_BODIES]
+        ids = []
+        for name in (robot.BASE_BODY, *names):
+            bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, prefix + name)
+            if bid < 0:
+                raise InvalidArgumentError(
+                    f"the model has no body {prefix + name!r}: is the Panda attached with "
+                    f"prefix {prefix!r}?"
+                )
+            ids.append(bid)
+        self.body_ids = np.asarray(ids[1:])
+        self.bodies = tuple(prefix + n for n in names)
+        # Static world pose of the base (a chain of fixed bodies from the world).
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        base = ids[0]
+        if model.body_dofnum[base] != 0 or model.body_mocapid[base] >= 0:
+            raise InvalidArgumentError("the arm's base body must be fixed to the world")
+        self._base_rot = data.xmat[base].reshape(3, 3).copy()
+        self._base_pos = data.xpos[base].copy()
+        self.base_pose = np.concatenate([data.xquat[base], data.xpos[base]])
+        # Per chain body: parent index in the chain (-1: the base), static offset, joint.
+        self._parent = []
+        self._offset_rot, self._offset_pos = [], []
+        self._joint_kind, self._joint_axis, self._joint_anchor, self._qpos0 = [], [], [], []
+        self._qpos_index = []
+        index = {bid: i for i, bid in enumerate(self.body_ids)}
+        for bid in self.body_ids:
+            parent = model.body_parentid[bid]
+            self._parent.append(-1 if parent == base else index[parent])
+            if self._parent[-1] == -1 and parent != base:
+                raise InvalidArgumentError("the arm's chain must hang from its base body")
+            self._offset_rot.append(_quat_to_matrix(model.body_quat[bid]))
+            self._offset_pos.append(model.body_pos[bid].copy())
+            if model.body_jntnum[bid] != 1:
+                raise InvalidArgumentError("every arm body must have exactly one joint")
+            joint = model.body_jntadr[bid]
+            kind = mujoco.mjtJoint(model.jnt_type[joint])
+            if kind not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
+                raise InvalidArgumentError("arm joints must be hinges or slides")
+            self._joint_kind.append(int(kind))
+            self._joint_axis.append(model.jnt_axis[joint].copy())
+            self._joint_anchor.append(model.jnt_pos[joint].copy())
+            self._qpos0.append(float(model.qpos0[model.jnt_qposadr[joint]]))
+            self._qpos_index.append(int(model.jnt_qposadr[joint]))
+        self.qpos_index = np.asarray(self._qpos_index)  # (9,) where the chain's joints sit in qpos
+        arm_joints = [model.joint(prefix + j).id for j in robot.ARM_JOINTS]
+        self.joint_limits = model.jnt_range[arm_joints].copy()  # (7, 2)
+        finger = model.joint(prefix + robot.FINGER_JOINTS[0]).id
+        self.max_opening = 2.0 * float(model.jnt_range[finger, 1])
+        site = model.site(prefix + robot.TOOL_SITE)
+        if model.site_bodyid[site.id] != self.body_ids[6]:
+            raise InvalidArgumentError("the tool site must be on link7")
+        self.tool_offset = np.concatenate([model.site_quat[site.id], model.site_pos[site.id]])
+        self._tool_rot = _quat_to_matrix(model.site_quat[site.id])
+        self._tool_pos = model.site_pos[site.id].copy()
+        self._precompute_joint_frames()
+
+    def _precompute_joint_frames(self) -> None:
+        """Constants of the joint-frame recursion used by :meth:`forward`.
+
+        Each body's "joint frame" is its frame turned by a fixed ``A_i`` that maps z onto the
+        joint axis, so the joint itself is a rotation about z (or a shift along z): two
+        multiply-adds per column instead of a general 3x3 product. With ``J_i = R_i A_i``:
+        ``J_i = J_parent C_i Rz(q_i)``, ``C_i = A_parent^T R0_i A_i``, and positions
+        ``p_i = p_parent + J_parent (A_parent^T p0_i)``.
+        """
+        align = []
+        for axis in self._joint_axis:
+            rotation, _ = Rotation.align_vectors([axis], [[0.0, 0.0, 1.0]])
+            align.append(rotation.as_matrix())
+        self._align = align
+        self._c, self._p = [], []
+        for i, parent in enumerate(self._parent):
+            parent_align = self._base_rot if parent < 0 else align[parent]
+            parent_pos = self._base_pos if parent < 0 else 0.0
+            if parent < 0:  # J_parent = identity, the base rotation folded into C
+                self._c.append(self._base_rot @ self._offset_rot[i] @ align[i])
+                self._p.append(self._base_pos + self._base_rot @ self._offset_pos[i])
+            else:
+                self._c.append(parent_align.T @ self._offset_rot[i] @ align[i])
+                self._p.append(parent_align.T @ self._offset_pos[i] + parent_pos)
+        self._anchor = [a.T @ p for a, p in zip(align, self._joint_anchor, strict=True)]
+        self._tool_rot_j = align[6].T @ self._tool_rot
+        self._tool_pos_j = align[6].T @ self._tool_pos
+
+    @property
+    def n_joints(self) -> int:
+        return 7
+
+    def _joints(self, q: np.ndarray, opening) -> tuple[np.ndarray, bool]:
+        q = np.asarray(q, dtype=float)
+        single = q.ndim == 1
+        q = q[None] if single else q
+        if q.ndim != 2 or q.shape[1] != 7:
+            raise InvalidArgumentError(
+                f"joint vectors must have shape (B, 7) or (7,) (rad), got {np.shape(q)}"
+            )
+        if not np.isfinite(q).all():
+            raise InvalidArgumentError("joint vectors must be finite")
+        finger = np.broadcast_to(np.asarray(opening, dtype=float) / 2.0, (len(q),))
+        return np.column_stack([q, finger, finger]), single
+
+    def joint_frames(
+        self, q: np.ndarray, opening: float | np.ndarray = 0.0
+    ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """The recursion's raw output: per chain body its joint frame ``J_i = R_i A_i``
+        ``(B, 3, 3)`` and origin ``(B, 3)`` (world). :meth:`forward` turns them into body
+        frames; the collision checker uses them directly (its sphere centres are stored in the
+        joint frames)."""
+        joints, _ = self._joints(q, opening)
+        batch = len(joints)
+        frames: list[np.ndarray] = []  # each contiguous (B, 3, 3)
+        origins: list[np.ndarray] = []  # (B, 3)
+        for i in range(len(self.body_ids)):
+            parent = self._parent[i]
+            if parent < 0:
+                rot = np.repeat(self._c[i][None], batch, axis=0)
+                pos = np.repeat(self._p[i][None], batch, axis=0)
+            else:
+                flat = frames[parent].reshape(-1, 3)  # (B, 3, 3) @ (3, 3) as one GEMM
+                rot = (flat @ self._c[i]).reshape(batch, 3, 3)
+                pos = origins[parent] + (flat @ self._p[i]).reshape(batch, 3)
+            value = joints[:, i] - self._qpos0[i]
+            if self._joint_kind[i] == mujoco.mjtJoint.mjJNT_HINGE:
+                anchor = self._anchor[i]
+                if anchor.any():
+                    pos += (rot.reshape(-1, 3) @ anchor).reshape(batch, 3)
+                c, s = np.cos(value)[:, None], np.sin(value)[:, None]
+                x, y = rot[:, :, 0].copy(), rot[:, :, 1].copy()
+                rot[:, :, 0] = c * x + s * y  # J Rz(q): columns x and y turn, z stays
+                rot[:, :, 1] = c * y - s * x
+                if anchor.any():
+                    pos -= (rot.reshape(-1, 3) @ anchor).reshape(batch, 3)
+            else:
+                pos += rot[:, :, 2] * value[:, None]
+            frames.append(rot)
+            origins.append(pos)
+        return frames, origins
+
+    def _tool(self, frames: list[np.ndarray], origins: list[np.ndarray]) -> np.ndarray:
+        batch = len(origins[6])
+        link7 = frames[6].reshape(-1, 3)
+        tool_rot = (link7 @ self._tool_rot_j).reshape(batch, 3, 3)
+        tool_pos = origins[6] + (link7 @ self._tool_pos_j).reshape(batch, 3)
+        return np.concatenate([_matrices_to_quats(tool_rot), tool_pos], axis=1)
+
+    def forward(self, q: np.ndarray, opening: float | np.ndarray = 0.0) -> FKResult:
+        """Forward kinematics of ``q`` ``(B, 7)`` (rad) with gripper opening ``opening`` (m,
+        scalar or ``(B,)``); a single ``(7,)`` vector gives B = 1."""
+        frames, origins = self.joint_frames(q, opening)
+        batch, n = len(origins[0]), len(frames)
+        rotations = np.empty((batch, n, 3, 3))
+        for i in range(n):  # body frames R_i = J_i A_i^T
+            rotations[:, i] = (frames[i].reshape(-1, 3) @ self._align[i].T).reshape(batch, 3, 3)
+        return FKResult(np.stack(origins, axis=1), rotations, self._tool(frames, origins))
+
+    def tool_pose(self, q: np.ndarray, opening: float | np.ndarray = 0.0) -> np.ndarray:
+        """Tool-frame poses ``(B, 7)`` (or ``(7,)`` for one ``(7,)`` vector), world frame."""
+        _, single = self._joints(q, opening)
+        tool = self._tool(*self.joint_frames(q, opening))
+        return tool[0] if single else tool
+
+    def within_limits(self, q: np.ndarray) -> np.ndarray:
+        """``(B,)`` every joint inside its range."""
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        low, high = self.joint_limits.T
+        return np.all((q >= low) & (q <= high), axis=1)
+
+
+# ------------------------------------------------------------------------------- spheres
+
+
+class LinkSpheres(NamedTuple):
+    """Spheres covering the arm's links: ``body`` ``(S,)`` index into
+    :attr:`ArmKinematics.bodies`, ``centre`` ``(S, 3)`` in that body's frame (m), ``radius``
+    ``(S,)`` (m)."""
+
+    body: np.ndarray
+    centre: np.ndarray
+    radius: np.ndarray
+
+
+def _hull_surface_points(vertices: np.ndarray, spacing: float, rng) -> np.ndarray:
+    """Vertices plus area-weighted random points on the convex hull's facets."""
+    hull = ConvexHull(vertices)
+    tri = vertices[hull.simplices]  # (F, 3, 3)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    n = max(1, int(math.ceil(area.sum() / spacing**2)))
+    face = rng.choice(len(tri), size=n, p=area / area.sum())
+    r1, r2 = np.sqrt(rng.uniform(size=n)), rng.uniform(size=n)
+    w = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], axis=1)
+    samples = np.einsum("nk,nkj->nj", w, tri[face])
+    return np.concatenate([vertices[hull.vertices], samples])
+
+
+def _slab_spheres(points: np.ndarray, max_spheres: int) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres covering ``points`` ``(K, 3)``: the points are cut into slabs along their
+    principal axis, about half as thick as the cloud is wide (so a sphere is ~1.1x the
+    cross-section's radius), and each slab gets the sphere about its bounding box's centre that
+    encloses all its points."""
+    mean = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - mean, full_matrices=False)
+    axis = vt[0]
+    t = (points - mean) @ axis
+    perp = (points - mean) - np.outer(t, axis)
+    width = 2.0 * np.max(np.linalg.norm(perp, axis=1))
+    length = t.max() - t.min()
+    n = int(np.clip(math.ceil(2.0 * length / max(width, 1e-6)), 1, max_spheres))
+    edges = np.linspace(t.min(), t.max(), n + 1)
+    slab = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, n - 1)
+    centres, radii = [], []
+    for i in range(n):
+        inside = points[slab == i]
+        if len(inside) == 0:
+            continue
+        centre = (inside.min(axis=0) + inside.max(axis=0)) / 2
+        centres.append(centre)
+        radii.append(np.max(np.linalg.norm(inside - centre, axis=1)))
+    return np.asarray(centres), np.asarray(radii)
+
+
+def fit_link_spheres(
+    model: mujoco.MjModel,
+    kinematics: ArmKinematics,
+    spacing: float = 0.004,
+    max_spheres_per_geom: int = 8,
+    seed: int = 0,
+) -> LinkSpheres:
+    """Spheres covering the collision geoms of the arm's moving bodies (link1..7, fingers).
+
+    Mesh geoms (MuJoCo collides them as their convex hull) get slab spheres each; a body made of
+    primitives (the fingers' capsules and box) gets slab spheres over the dense surface points
+    of all its primitives. ``spacing`` (m) is the density of the fitted points.
+    """
+    rng = np.random.default_rng(seed)
+    bodies, centres, radii = [], [], []
+    for index, bid in enumerate(kinematics.body_ids):
+        geoms = np.flatnonzero(
+            (model.geom_bodyid == bid) & ((model.geom_contype != 0) | (model.geom_conaffinity != 0))
+        )
+        meshes = [g for g in geoms if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH]
+        for g in meshes:
+            mesh = model.geom_dataid[g]
+            start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+            vertices = np.asarray(model.mesh_vert[start : start + count], dtype=float)
+            points = _hull_surface_points(vertices, spacing, rng)
+            points = points @ _quat_to_matrix(model.geom_quat[g]).T + model.geom_pos[g]
+            c, r = _slab_spheres(points, max_spheres_per_geom)
+            bodies.append(np.full(len(r), index))
+            centres.append(c)
+            radii.append(r)
+        if len(meshes) < len(geoms):
+            if meshes:
+                raise InvalidArgumentError(
+                    f"body {model.body(bid).name!r} mixes mesh and primitive collision geoms"
+                )
+            points = SurfacePoints.from_body(model, int(bid), spacing=spacing, rng=rng).points
+            c, r = _slab_spheres(points, max_spheres_per_geom)
+            bodies.append(np.full(len(r), index))
+            centres.append(c)
+            radii.append(r)
+    return LinkSpheres(np.concatenate(bodies), np.concatenate(centres), np.concatenate(radii))
+
+
+# ---------------------------------------------------------------------- collision query
+
+
+class ArmClearance(NamedTuple):
+    """Signed clearances (m; < 0 is penetration) of ``B`` configurations, per chain body
+    (``L`` = :attr:`ArmKinematics.bodies`); ``inf`` where nothing is near.
+
+    Attributes:
+        table: ``(B, L)`` to the table box and the floor.
+        person: ``(B, L)`` to the person's hand and forearm.
+        object: ``(B, L)`` to the object's points.
+        self_collision: ``(B,)`` smallest clearance between link pairs >= 3 joints apart.
+    """
+
+    table: np.ndarray
+    person: np.ndarray
+    object: np.ndarray
+    self_collision: np.ndarray
+
+    def min_table(self) -> np.ndarray:
+        return self.table.min(axis=1)
+
+    def min_person(self) -> np.ndarray:
+        return self.person.min(axis=1)
+
+    def min_object(self, bodies: Sequence[int] | None = None) -> np.ndarray:
+        """Smallest object clearance over the chain bodies ``bodies`` (indices; None: all). A
+        planner checking a grip leaves the fingers (indices 7, 8) out."""
+        cols = self.object if bodies is None else self.object[:, list(bodies)]
+        return cols.min(axis=1)
+
+    def collides(
+        self, margin: float = 0.0, object_bodies: Sequence[int] | None = None
+    ) -> np.ndarray:
+        """``(B,)`` any clearance below ``margin`` (m)."""
+        return (
+            (self.min_table() < margin)
+            | (self.min_person() < margin)
+            | (self.min_object(object_bodies) < margin)
+            | (self.self_collision < margin)
+        )
+
+
+def _box_sdf(points: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Signed distance of points ``(3, ...)`` (box frame) to a box of half sizes ``half``."""
+    q = np.abs(points) - half.reshape(3, *([1] * (points.ndim - 1))).astype(points.dtype)
+    outside = np.sqrt(np.sum(np.maximum(q, 0.0) ** 2, axis=0))
+    return outside + np.minimum(q.max(axis=0), 0.0)
+
+
+def _segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance of points ``(3, N)`` to the segment ``a -> b``."""
+    ab = b - a
+    rel = points - a[:, None]
+    t = np.clip((ab @ rel) / (ab @ ab), 0.0, 1.0)
+    return np.linalg.norm(rel - ab[:, None] * t, axis=0)
+
+
+# Self-collision candidates: chain bodies link1..7 = 0..6 and the fingers 7, 8 (both one joint
+# below link7), at least two joints apart. Sphere pairs that overlap in more than a fifth of
+# random configurations (near a joint, the conservative spheres nearly always touch) or in none
+# are then disabled, as MoveIt's setup assistant builds its allowed-collision matrix.
+_DEPTH = (0, 1, 2, 3, 4, 5, 6, 7, 7)
+SELF_PAIR_CANDIDATES = tuple(
+    (a, b) for a in range(9) for b in range(a + 1, 9) if _DEPTH[b] - _DEPTH[a] >= 2
+)
+
+
+class ArmCollisionChecker:
+    """Batched collision query of arm configurations against the handover scene.
+
+    Args:
+        kinematics: the arm's kinematics in the scene.
+        spheres: link spheres (:func:`fit_link_spheres`), grouped by body in chain order.
+        table: ``(centre (3,), half sizes (3,))`` of the axis-aligned table box (world, m).
+        person: the person's hand primitives in the grip frame (:func:`scene.person_hand_geoms`).
+        grip_offset: ``(7,)`` object pose in the grip frame (:func:`scene.grip_offset`).
+        object_points: ``(K, 3)`` object points in its body frame (m), e.g. the scanned cloud.
+        floor_height: z of the floor plane (m).
+        padding: added to every sphere radius (m), on top of the fit's own cover.
+        self_collision_samples: random configurations used to disable sphere pairs that always
+            or never overlap (seeded, deterministic).
+    """
+
+    def __init__(
+        self,
+        kinematics: ArmKinematics,
+        spheres: LinkSpheres,
+        table: tuple[np.ndarray, np.ndarray],
+        person: Sequence[PersonGeom],
+        grip_offset: np.ndarray,
+        object_points: np.ndarray,
+        floor_height: float = 0.0,
+        padding: float = 0.001,
+        self_collision_samples: int = 4000,
+    ) -> None:
+        if np.any(np.diff(spheres.body) < 0):
+            raise InvalidArgumentError("spheres must be grouped by body in chain order")
+        self.kinematics = kinematics
+        self.spheres = LinkSpheres(spheres.body, spheres.centre, spheres.radius + padding)
+        self.table_centre = np.asarray(table[0], dtype=float)
+        self.table_half = np.asarray(table[1], dtype=float)
+        self.floor_height = float(floor_height)
+        self.person = tuple(person)
+        self.hand_in_object = geometry.inverse(np.asarray(grip_offset, dtype=float))
+        self._capsules = [g for g in self.person if g.kind == "capsule"]
+        self._boxes = [g for g in self.person if g.kind == "box"]
+        if len(self._capsules) + len(self._boxes) != len(self.person):
+            raise InvalidArgumentError("person geoms must be boxes or capsules")
+        # bounding sphere of the person's hand (grip frame), for the broad phase
+        corners = [np.asarray(g.a) + np.asarray(g.size) * sign for g in self._boxes
+                   for sign in ((1, 1, 1), (-1, -1, -1))]  # fmt: skip
+        ends = [np.asarray(e) for g in self._capsules for e in (g.a, g.b)]
+        self._person_centre = np.mean(corners + ends, axis=0)
+        self._person_radius = max(
+            [np.linalg.norm(c - self._person_centre) for c in corners]
+            + [np.linalg.norm(np.asarray(e) - self._person_centre) + g.size[0]
+               for g in self._capsules for e in (g.a, g.b)]
+        )  # fmt: skip
+        self.set_object_points(object_points)
+        body = self.spheres.body
+        # chain bodies -> contiguous sphere ranges, for per-link minima with reduceat
+        self._link_start = np.searchsorted(body, np.arange(len(kinematics.bodies)))
+        self._link_has = np.isin(np.arange(len(kinematics.bodies)), body)
+        # sphere centres in their body's joint frame (A_i^T c), (3, n_i) per body
+        self._centres_by_link = [
+            kinematics._align[i].T @ self.spheres.centre[body == i].T
+            for i in range(len(kinematics.bodies))
+        ]
+        self._pair_a, self._pair_b = self._self_pairs(self_collision_samples)
+        self._pair_r = self.spheres.radius[self._pair_a] + self.spheres.radius[self._pair_b]
+        self._pair_r32 = self._pair_r.astype(np.float32)
+        self._radius32 = self.spheres.radius.astype(np.float32)
+        self._table_centre32 = self.table_centre.astype(np.float32)[:, None, None]
+        self._table_half32 = self.table_half.astype(np.float32)
+
+    def _self_pairs(self, samples: int) -> tuple[np.ndarray, np.ndarray]:
+        body = self.spheres.body
+        pair_a, pair_b = [], []
+        for a, b in SELF_PAIR_CANDIDATES:
+            ia, ib = np.flatnonzero(body == a), np.flatnonzero(body == b)
+            pair_a.append(np.repeat(ia, len(ib)))
+            pair_b.append(np.tile(ib, len(ia)))
+        pair_a, pair_b = np.concatenate(pair_a), np.concatenate(pair_b)
+        if samples <= 0:
+            return pair_a, pair_b
+        low, high = self.kinematics.joint_limits.T
+        rng = np.random.default_rng(0)
+        q = rng.uniform(low, high, (samples, 7))
+        opening = rng.uniform(0.0, self.kinematics.max_opening, samples)
+        centres = self.sphere_centres(q, opening)  # (3, S, B)
+        gap = np.linalg.norm(centres[:, pair_a] - centres[:, pair_b], axis=0)  # (P, B)
+        reach = self.spheres.radius[pair_a] + self.spheres.radius[pair_b]
+        overlap = (gap < reach[:, None]).mean(axis=1)
+        keep = (overlap > 0) & (overlap < 0.2)
+        return pair_a[keep], pair_b[keep]
+
+    def set_object_points(self, points: np.ndarray) -> None:
+        """Replace the object's point set ``(K, 3)`` (body frame, m)."""
+        points = np.asarray(points, dtype=float)
+        if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+            raise InvalidArgumentError(
+                f"object points must have shape (K, 3), K >= 1, got {points.shape}"
+            )
+        self.object_points = points
+        self._tree = cKDTree(points)
+        self._object_centre = points.mean(axis=0)
+        self._object_radius = float(np.max(np.linalg.norm(points - self._object_centre, axis=1)))
+
+    def sphere_centres(self, q: np.ndarray, opening: float | np.ndarray = 0.0) -> np.ndarray:
+        """World centres of the link spheres, laid out ``(3, S, B)`` (coordinate, sphere,
+        configuration: every later step works on contiguous ``(S, B)`` rows)."""
+        frames, origins = self.kinematics.joint_frames(q, opening)
+        batch = len(origins[0])
+        # float32 from here on: 0.1 um resolution at 1 m, half the memory traffic of float64
+        out = np.empty((3, len(self.spheres.radius), batch), dtype=np.float32)
+        start = 0
+        for i, local in enumerate(self._centres_by_link):
+            n = local.shape[1]
+            if n == 0:
+                continue
+            # (B, 3, 3) @ (3, n) as one GEMM, then to (3, n, B)
+            rotated = (frames[i].reshape(-1, 3) @ local).reshape(batch, 3, n)
+            out[:, start : start + n] = rotated.transpose(1, 2, 0) + origins[i].T[:, None, :]
+            start += n
+        return out
+
+    def check(
+        self,
+        q: np.ndarray,
+        object_pose: np.ndarray,
+        opening: float | np.ndarray = 0.0,
+        person: bool = True,
+    ) -> ArmClearance:
+        """Clearances of configurations ``q`` ``(B, 7)`` with the object at ``object_pose``
+        (``(7,)`` shared or ``(B, 7)``, world) and the person's hand holding it (``person=False``
+        after the person has let go)."""
+        centres = self.sphere_centres(q, opening)  # (3, S, B) float32
+        n_spheres, batch = centres.shape[1:]
+        radius = self._radius32[:, None]  # (S, 1)
+        poses = np.asarray(object_pose, dtype=float)
+        if poses.shape not in ((7,), (batch, 7)) or not np.isfinite(poses).all():
+            raise InvalidArgumentError(
+                f"object_pose must be finite with shape (7,) or ({batch}, 7), got {poses.shape}"
+            )
+
+        table = _box_sdf(centres - self._table_centre32, self._table_half32)
+        table = np.minimum(table, centres[2] - np.float32(self.floor_height)) - radius  # (S, B)
+        person_d = np.full((n_spheres, batch), np.inf, dtype=np.float32)
+        if person:
+            hand = geometry.compose(poses, self.hand_in_object)  # grip frame in the world
+            local = _to_frame(hand, centres)  # (3, S, B) in the grip frame
+            near = _near(local, self._person_centre, self._person_radius + radius)
+            if near.any():
+                pts = local[:, near]  # (3, N)
+                d = np.full(pts.shape[1], np.inf)
+                for g in self._capsules:
+                    segment = _segment_distance(pts, np.asarray(g.a), np.asarray(g.b))
+                    d = np.minimum(d, segment - g.size[0])
+                for g in self._boxes:
+                    box = _box_sdf(pts - np.asarray(g.a)[:, None], np.asarray(g.size))
+                    d = np.minimum(d, box)
+                person_d[near] = d - np.broadcast_to(radius, near.shape)[near]
+        object_d = np.full((n_spheres, batch), np.inf, dtype=np.float32)
+        local = _to_frame(poses, centres)
+        near = _near(local, self._object_centre, self._object_radius + radius)
+        if near.any():
+            dist, _ = self._tree.query(local[:, near].T)
+            object_d[near] = dist - np.broadcast_to(radius, near.shape)[near]
+        if len(self._pair_a):
+            a, b = self._pair_a, self._pair_b
+            gap_sq = (centres[0, a] - centres[0, b]) ** 2
+            gap_sq += (centres[1, a] - centres[1, b]) ** 2
+            gap_sq += (centres[2, a] - centres[2, b]) ** 2  # (P, B)
+            self_d = (np.sqrt(gap_sq) - self._pair_r32[:, None]).min(axis=0)
+        else:
+            self_d = np.full(batch, np.inf, dtype=np.float32)
+        return ArmClearance(
+            table=self._per_link(table),
+            person=self._per_link(person_d),
+            object=self._per_link(object_d),
+            self_collision=self_d.astype(np.float64),
+        )
+
+    def _per_link(self, values: np.ndarray) -> np.ndarray:
+        """``(S, B)`` per sphere -> ``(B, L)`` float64 minimum per chain body (inf: none)."""
+        start = np.minimum(self._link_start, values.shape[0] - 1)
+        out = np.minimum.reduceat(values, start, axis=0).T.astype(np.float64)
+        out[:, ~self._link_has] = np.inf
+        return out
+
+
+def _near(points: np.ndarray, centre: np.ndarray, reach: np.ndarray) -> np.ndarray:
+    """``(S, B)`` points ``(3, S, B)`` within ``reach`` ``(S, 1)`` of ``centre`` (3,)."""
+    sq = (points[0] - centre[0]) ** 2
+    sq += (points[1] - centre[1]) ** 2
+    sq += (points[2] - centre[2]) ** 2
+    return sq < reach**2
+
+
+def _to_frame(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """World points ``(3, S, B)`` into the frame of ``poses`` ``(7,)`` or ``(B, 7)``."""
+    dtype = points.dtype
+    origin = poses[4:, None, None] if poses.ndim == 1 else poses[:, 4:].T[:, None, :]
+    shifted = points - origin.astype(dtype)
+    if poses.ndim == 1:
+        rot = geometry.as_rotation(poses[:4]).as_matrix()[0].astype(dtype)
+        return np.tensordot(rot.T, shifted, axes=1)  # R^T (p - t)
+    rot = geometry.as_rotation(poses[:, :4]).as_matrix().astype(dtype)  # (B, 3, 3)
+    return np.einsum("bji,jsb->isb", rot, shifted)
+
+
+@functools.cache
+def _template_checker(object_name: str) -> ArmCollisionChecker:
+    obj = check_object(object_name)
+    model = build_scene(object_name)
+    kinematics = ArmKinematics(model, ROBOT_PREFIX)
+    spheres = fit_link_spheres(model, kinematics)
+    table = model.geom("table").id
+    return ArmCollisionChecker(
+        kinematics,
+        spheres,
+        (model.geom_pos[table].copy(), model.geom_size[table].copy()),
+        person_hand_geoms(obj),
+        grip_offset(obj),
+        object_surface(object_name).points,
+    )
+
+
+def make_arm_checker(
+    object_name: str, object_points: np.ndarray | None = None, model: mujoco.MjModel | None = None
+) -> ArmCollisionChecker:
+    """The collision query for the handover scene of ``object_name``.
+
+    Args:
+        object_name: a handover object (it fixes the person's hand geometry).
+        object_points: ``(K, 3)`` object points in its body frame (m); default its true surface
+            points (:func:`objects.object_surface`). A planner passes the scanned cloud.
+        model: unused unless given: then its table geom must match the scene's (a check that
+            the checker describes the same world as the env that asks for it).
+    """
+    template = _template_checker(object_name)
+    if model is not None:
+        table = model.geom("table").id
+        if not np.allclose(model.geom_pos[table], template.table_centre):
+            raise InvalidArgumentError("the model's table differs from the handover scene's")
+    checker = copy.copy(template)
+    if object_points is not None:
+        checker.set_object_points(object_points)
+    return checker

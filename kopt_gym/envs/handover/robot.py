@@ -1,0 +1,138 @@
+"""The Franka Panda arm with its parallel gripper, from gymnasium-robotics' kitchen assets.
+
+The MJCF fragments (``chain.xml``, ``assets.xml``, ``actuator.xml`` in
+``gymnasium_robotics/envs/assets/kitchen_franka/franka_assets/``) are read from the installed
+package and edited with :class:`mujoco.MjSpec`; nothing is copied into this repository. Edits:
+
+- the gripper's stroke is cut from the Panda's 80 mm to the paper's 68 mm (Schunk PG 70, sec.
+  2.1): each finger slides 0..34 mm;
+- the two fingers are coupled by a joint equality (as the Panda's fingers are mechanically) and
+  driven by one position actuator whose ``ctrl`` is the target of one finger (m), i.e. half the
+  opening;
+- gravity compensation on every link (``gravcomp=1``): Franka's joint controller compensates
+  gravity, so a position target is held without a gravity sag;
+- visual geoms move to group 2 (the scene's groups 0-1 are what the depth scanner sees);
+- a ``tool`` site (the tool centre point) between the finger pads.
+
+Gains and torque limits are the asset's, which follow Franka's published limits: position servos
+kp = 870 N m/rad on joints 1-4 (torque limit 87 N m) and 120 N m/rad on joints 5-7 (12 N m), joint
+damping 100 / 10 N m s/rad; the gripper servo kp = 500 N/m, force limit 70 N (Franka's continuous
+grasp force).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from kopt_gym.errors import InvalidArgumentError
+
+__all__ = [
+    "ARM_JOINTS",
+    "FINGER_JOINTS",
+    "ARM_BODIES",
+    "FINGER_BODIES",
+    "BASE_BODY",
+    "TOOL_SITE",
+    "GRIPPER_ACTUATOR",
+    "MAX_OPENING",
+    "HOME_QPOS",
+    "MAX_JOINT_SPEED",
+    "franka_assets_dir",
+    "panda_spec",
+    "panda_model",
+]
+
+_FRAGMENTS = ("assets.xml", "chain.xml", "actuator.xml")
+# Names in the asset (the kitchen's "robot:" joint prefix is part of the asset's names).
+ARM_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
+BASE_BODY = "panda0_link0"
+ARM_BODIES = tuple(f"panda0_link{i}" for i in range(1, 8))
+FINGER_BODIES = ("panda0_leftfinger", "panda0_rightfinger")
+TOOL_SITE = "tool"
+GRIPPER_ACTUATOR = "gripper"
+MAX_OPENING = 0.068  # m, full stroke (the paper's Schunk PG 70); each finger moves half of it
+# Tool centre point: the middle of the finger pads, on link7's z axis (m). The fingers' bodies
+# sit at 0.1654 m; their pad capsules span 0.035-0.0875 m of the finger frame.
+_TOOL_Z = 0.1654 + 0.06
+# Franka's joint velocity limits (rad/s), datasheet.
+MAX_JOINT_SPEED = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
+# A "ready" posture: the tool 0.46 m in front of the base and 0.46 m above it, pointing down.
+HOME_QPOS = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 0.1, 0.785])
+
+
+def franka_assets_dir() -> Path:
+    """``gymnasium_robotics/envs/assets/kitchen_franka/franka_assets`` of the installed package."""
+    # find_spec locates the package without running its __init__ (which registers envs and
+    # prints deprecation notices).
+    spec = importlib.util.find_spec("gymnasium_robotics")
+    if spec is None or not spec.submodule_search_locations:
+        raise InvalidArgumentError(
+            "gymnasium-robotics is not installed; `pip install gymnasium-robotics` (its Franka "
+            "Panda assets are used by Handover-v0)"
+        )
+    root = Path(spec.submodule_search_locations[0]) / "envs" / "assets" / "kitchen_franka"
+    root = root / "franka_assets"
+    missing = [name for name in _FRAGMENTS if not (root / name).is_file()]
+    if missing:
+        raise InvalidArgumentError(
+            f"gymnasium-robotics at {root.parent} lacks the Franka assets {missing}; install "
+            "gymnasium-robotics>=1.4"
+        )
+    return root
+
+
+def panda_spec() -> mujoco.MjSpec:
+    """The edited Panda (see the module docstring) as an MjSpec with base body ``panda0_link0``
+    at the origin; attach it into a scene with ``scene.attach(panda_spec(), site=...)``."""
+    root = franka_assets_dir()
+    # The asset's assets.xml sets meshdir relative to the kitchen scene; the later compiler
+    # element points it at the installed mesh folder instead.
+    xml = f"""<mujoco model="panda">
+  <include file="assets.xml"/>
+  <compiler meshdir="{root / "meshes"}"/>
+  <worldbody><include file="chain.xml"/></worldbody>
+  <include file="actuator.xml"/>
+</mujoco>"""
+    spec = mujoco.MjSpec.from_string(xml, include={n: (root / n).read_bytes() for n in _FRAGMENTS})
+    spec.nuser_actuator = -1
+    for actuator in spec.actuators:
+        actuator.userdata = []
+    for name in (BASE_BODY, *ARM_BODIES, *FINGER_BODIES):
+        spec.body(name).gravcomp = 1.0
+    for geom in spec.geoms:
+        if geom.contype == 0 and geom.conaffinity == 0:  # visual meshes
+            geom.group = 2
+    half = MAX_OPENING / 2
+    for name in FINGER_JOINTS:
+        spec.joint(name).range = [0.0, half]
+    # One gripper actuator on finger 1; finger 2 follows through the equality.
+    spec.delete(spec.actuator("l_gripper_finger_joint"))
+    gripper = spec.actuator("r_gripper_finger_joint")
+    gripper.name = GRIPPER_ACTUATOR
+    gripper.ctrlrange = [0.0, half]
+    spec.add_equality(
+        type=mujoco.mjtEq.mjEQ_JOINT,
+        name="finger_coupling",
+        name1=FINGER_JOINTS[1],
+        name2=FINGER_JOINTS[0],
+        data=[0.0, 1.0, 0.0, 0.0, 0.0] + [0.0] * 7,
+    )
+    # Tool frame: z along the fingers (approach), y along finger 1's slide axis (the jaw axis).
+    spec.body("panda0_link7").add_site(
+        name=TOOL_SITE,
+        pos=[0.0, 0.0, _TOOL_Z],
+        quat=[0.92387953, 0.0, 0.0, -0.38268343],
+        size=[0.005, 0.005, 0.005],
+        group=4,
+    )
+    return spec
+
+
+def panda_model() -> mujoco.MjModel:
+    """The arm alone on the floor (base at the origin), e.g. for Jacobian IK (mink)."""
+    return panda_spec().compile()

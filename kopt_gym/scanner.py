@@ -1,0 +1,350 @@
+"""A simulated depth camera that scans objects into partial point clouds (``mujoco.mj_multiRay``).
+
+The handover paper (sec. 2.2) builds each object's model by moving a wrist-mounted RGB-D camera
+to four poses around it, taking one depth image at each, removing everything but the object and
+stitching the clouds with the camera poses known from the robot's kinematics. This module does
+the same in simulation:
+
+- :class:`DepthCamera` is a pinhole depth camera (one ray per pixel, MuJoCo's camera convention:
+  it looks along its frame's -z axis, y up, x right) with a PrimeSense-like working range;
+- :class:`DepthNoise` is the axial noise model of Nguyen, Izadi and Lovell (2012) for
+  structured-light depth sensors, ``sigma(z) = a + b (z - z0)^2`` with the Kinect v1 values
+  (a = 1.2 mm, b = 1.9 mm/m^2, z0 = 0.4 m), applied along each ray, plus the loss of returns
+  at grazing incidence and optional random drop-outs;
+- :class:`DepthScanner` casts the rays into a model's current state, keeps the points that land
+  on chosen bodies (segmentation by geom id: the simulation's stand-in for the paper's removal
+  of the dominant plane and of everything that is not the object), stitches several viewpoints
+  and expresses the points in any frame (world, or an object's body frame), optionally
+  voxel-downsampled (the paper's 0.5 cm, sec. 2.3).
+
+Rays see only the geom groups in ``geomgroup`` (e.g. not the robot itself), but every geom of
+those groups occludes: a point behind the person's hand is not returned.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from kopt_gym import geometry
+from kopt_gym.errors import InvalidArgumentError
+
+__all__ = [
+    "DepthNoise",
+    "DepthCamera",
+    "DepthScan",
+    "DepthScanner",
+    "look_at",
+    "orbit_viewpoints",
+    "voxel_downsample",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class DepthNoise:
+    """Depth errors. Lengths in m, angles in rad.
+
+    ``sigma(z) = axial_base + axial_quadratic (z - axial_reference)^2`` is the standard deviation
+    of the depth (distance along the optical axis) at depth ``z``; returns whose ray meets the
+    surface more obliquely than ``max_incidence`` from its normal are lost, and each remaining
+    pixel is lost with probability ``dropout``.
+    """
+
+    axial_base: float = 0.0012
+    axial_quadratic: float = 0.0019
+    axial_reference: float = 0.4
+    max_incidence: float = math.radians(80.0)
+    dropout: float = 0.0
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise InvalidArgumentError(
+                    f"DepthNoise.{field.name} must be a finite number >= 0, got {value!r}"
+                )
+        if self.dropout >= 1.0:
+            raise InvalidArgumentError("DepthNoise.dropout must be in [0, 1)")
+        if self.max_incidence > math.pi / 2:
+            raise InvalidArgumentError("DepthNoise.max_incidence must be in [0, pi/2] rad")
+
+    @classmethod
+    def noiseless(cls) -> DepthNoise:
+        """Exact depths, every return kept."""
+        return cls(0.0, 0.0, 0.0, math.pi / 2, 0.0)
+
+    def std(self, depth: np.ndarray) -> np.ndarray:
+        """Depth standard deviation (m) at depths ``depth`` (m)."""
+        depth = np.asarray(depth, dtype=float)
+        return self.axial_base + self.axial_quadratic * (depth - self.axial_reference) ** 2
+
+
+@dataclasses.dataclass(frozen=True)
+class DepthCamera:
+    """Pinhole depth camera. ``fovy`` is the vertical field of view (rad); depths outside
+    ``[min_range, max_range]`` (m) give no return. Defaults: a PrimeSense Carmine 1.09 (the
+    paper's sensor: 45 deg vertical field, 0.35-1.4 m) at a quarter of its 640 x 480 pixels."""
+
+    width: int = 160
+    height: int = 120
+    fovy: float = math.radians(45.0)
+    min_range: float = 0.35
+    max_range: float = 1.4
+    noise: DepthNoise = dataclasses.field(default_factory=DepthNoise)
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and 1 <= value <= 4096):
+                raise InvalidArgumentError(f"DepthCamera.{name} must be an int in [1, 4096]")
+        if not (0 < self.fovy < math.pi):
+            raise InvalidArgumentError("DepthCamera.fovy must be in (0, pi) rad")
+        if not (0 <= self.min_range < self.max_range and math.isfinite(self.max_range)):
+            raise InvalidArgumentError("DepthCamera needs 0 <= min_range < max_range < inf (m)")
+        if not isinstance(self.noise, DepthNoise):
+            raise InvalidArgumentError("DepthCamera.noise must be a DepthNoise")
+
+    def ray_directions(self) -> np.ndarray:
+        """Unit ray directions ``(H * W, 3)`` in the camera frame (row-major pixels)."""
+        focal = (self.height / 2) / math.tan(self.fovy / 2)  # pixels
+        u = (np.arange(self.width) + 0.5 - self.width / 2) / focal
+        v = (self.height / 2 - np.arange(self.height) - 0.5) / focal
+        uu, vv = np.meshgrid(u, v)
+        rays = np.stack([uu.ravel(), vv.ravel(), -np.ones(uu.size)], axis=1)
+        return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class DepthScan:
+    """A stitched partial point cloud.
+
+    Attributes:
+        points: ``(N, 3)`` points in the frame ``frame_pose`` (m).
+        geom_ids: ``(N,)`` geom each point's ray hit.
+        body_ids: ``(N,)`` body of that geom.
+        view: ``(N,)`` index of the viewpoint that saw the point.
+        camera_poses: ``(V, 7)`` world poses of the viewpoints.
+        frame_pose: ``(7,)`` world pose of the frame the points are expressed in.
+    """
+
+    points: np.ndarray
+    geom_ids: np.ndarray
+    body_ids: np.ndarray
+    view: np.ndarray
+    camera_poses: np.ndarray
+    frame_pose: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def world_points(self) -> np.ndarray:
+        """The points in the world frame ``(N, 3)``."""
+        return geometry.transform_points(self.frame_pose, self.points)
+
+
+def look_at(eye: Sequence[float], target: Sequence[float], up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """World pose ``(7,)`` of a camera at ``eye`` looking at ``target`` (MuJoCo convention: the
+    camera looks along its -z axis, with its y axis towards ``up``)."""
+    eye, target, up = (np.asarray(v, dtype=float) for v in (eye, target, up))
+    back = eye - target
+    if np.linalg.norm(back) < 1e-9:
+        raise InvalidArgumentError("look_at: eye and target must differ")
+    z = back / np.linalg.norm(back)
+    x = np.cross(up, z)
+    if np.linalg.norm(x) < 1e-9:
+        raise InvalidArgumentError("look_at: the view direction is parallel to up; pick another up")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    quat = Rotation.from_matrix(np.stack([x, y, z], axis=1)).as_quat(scalar_first=True)
+    return np.concatenate([quat, eye])
+
+
+def orbit_viewpoints(
+    target: Sequence[float], distance: float, azimuths: Sequence[float], elevation: float
+) -> np.ndarray:
+    """Camera poses ``(V, 7)`` on a sphere of radius ``distance`` (m) about ``target``, at the
+    given azimuths (rad, from the world +x axis about +z) and elevation (rad), looking at it."""
+    target = np.asarray(target, dtype=float)
+    poses = []
+    for azimuth in azimuths:
+        direction = np.array(
+            [
+                math.cos(elevation) * math.cos(azimuth),
+                math.cos(elevation) * math.sin(azimuth),
+                math.sin(elevation),
+            ]
+        )
+        poses.append(look_at(target + distance * direction, target))
+    return np.stack(poses)
+
+
+def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Indices of one point per occupied voxel of side ``voxel`` (m): the point nearest its
+    voxel's centroid of points, so that every kept point is a measured one."""
+    points = np.asarray(points, dtype=float)
+    if not (voxel > 0):
+        raise InvalidArgumentError(f"voxel size must be > 0 m, got {voxel!r}")
+    if len(points) == 0:
+        return np.zeros(0, dtype=int)
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, cell, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    cell = cell.ravel()
+    centroid = np.zeros((len(counts), 3))
+    np.add.at(centroid, cell, points)
+    centroid /= counts[:, None]
+    distance = np.linalg.norm(points - centroid[cell], axis=1)
+    order = np.lexsort((distance, cell))  # by cell, nearest first
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = cell[order][1:] != cell[order][:-1]
+    return np.sort(order[first])
+
+
+class DepthScanner:
+    """Casts a :class:`DepthCamera`'s rays into a MuJoCo model's current state.
+
+    Args:
+        model: the compiled model the data belongs to.
+        camera: the depth camera.
+        geomgroup: ``(6,)`` 0/1 flags of the geom groups rays can hit (None: all groups).
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        camera: DepthCamera | None = None,
+        geomgroup: Sequence[int] | None = None,
+    ) -> None:
+        self.model = model
+        self.camera = camera if camera is not None else DepthCamera()
+        if geomgroup is None:
+            self.geomgroup = None
+        else:
+            group = np.asarray(geomgroup, dtype=np.uint8).reshape(-1)
+            if group.shape != (6,):
+                raise InvalidArgumentError("geomgroup must be 6 flags (0/1), one per geom group")
+            self.geomgroup = group
+        self._rays = self.camera.ray_directions()  # (R, 3) camera frame
+        n = len(self._rays)
+        self._geom = np.empty(n, dtype=np.int32)
+        self._dist = np.empty(n)
+        self._normal = np.empty((n, 3))
+
+    def capture(
+        self, data: mujoco.MjData, camera_pose: np.ndarray, rng: np.random.Generator | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One depth image from ``camera_pose`` ``(7,)`` (world): the valid returns as world points
+        ``(M, 3)`` and the geom ids ``(M,)`` they hit. Needs current ``geom_xpos``/``xmat`` in
+        ``data`` (after ``mj_forward`` or ``mj_kinematics``)."""
+        pose = _pose(camera_pose, "camera_pose")
+        rng = np.random.default_rng() if rng is None else rng
+        rotation = geometry.as_rotation(pose[:4]).as_matrix()[0]
+        origin = pose[4:].copy()
+        directions = self._rays @ rotation.T  # (R, 3) world
+        cam = self.camera
+        mujoco.mj_multiRay(
+            self.model, data, origin, directions.ravel(), self.geomgroup, 1, -1,
+            self._geom, self._dist, self._normal.ravel(), len(directions), cam.max_range * 2,
+        )  # fmt: skip
+        hit = self._geom >= 0
+        cos_axis = -self._rays[:, 2]  # cos of the ray's angle to the optical axis
+        depth = self._dist * cos_axis
+        noise = cam.noise
+        keep = hit & (depth >= cam.min_range) & (depth <= cam.max_range)
+        if noise.max_incidence < math.pi / 2:
+            # normals point out of the surface: the ray meets it at acos(-d.n) from the normal
+            cos_incidence = -np.einsum("ij,ij->i", directions, self._normal.reshape(-1, 3))
+            keep &= cos_incidence >= math.cos(noise.max_incidence)
+        if noise.dropout > 0:
+            keep &= rng.random(len(keep)) >= noise.dropout
+        depth = depth[keep]
+        noisy = depth + noise.std(depth) * rng.standard_normal(len(depth))
+        points = origin + directions[keep] * (noisy / cos_axis[keep])[:, None]
+        return points, self._geom[keep].copy()
+
+    def scan(
+        self,
+        data: mujoco.MjData,
+        camera_poses: np.ndarray,
+        bodies: Sequence[int | str] | None = None,
+        frame_pose: np.ndarray | None = None,
+        voxel: float | None = None,
+        rng: np.random.Generator | int | None = None,
+    ) -> DepthScan:
+        """Capture from every viewpoint and stitch.
+
+        Args:
+            data: the state to scan (its kinematics must be current).
+            camera_poses: ``(V, 7)`` or ``(7,)`` world poses of the viewpoints.
+            bodies: keep only points on these bodies (names or ids); None keeps all.
+            frame_pose: ``(7,)`` world pose of the frame to express the points in (None: world).
+            voxel: voxel size (m) to downsample the stitched cloud to, or None.
+            rng: seed or generator of the depth noise.
+        """
+        poses = np.asarray(camera_poses, dtype=float)
+        poses = poses[None] if poses.ndim == 1 else poses
+        if poses.ndim != 2 or poses.shape[1] != 7 or len(poses) == 0:
+            raise InvalidArgumentError(
+                f"camera_poses must have shape (V, 7) or (7,) [qw qx qy qz x y z], got "
+                f"{np.shape(camera_poses)}"
+            )
+        frame = geometry.IDENTITY_POSE if frame_pose is None else _pose(frame_pose, "frame_pose")
+        rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        keep_bodies = None if bodies is None else self._body_ids(bodies)
+        points, geoms, views = [], [], []
+        for v, pose in enumerate(poses):
+            p, g = self.capture(data, pose, rng)
+            if keep_bodies is not None:
+                on = np.isin(self.model.geom_bodyid[g], keep_bodies)
+                p, g = p[on], g[on]
+            points.append(p)
+            geoms.append(g)
+            views.append(np.full(len(g), v))
+        world = np.concatenate(points)
+        geom_ids = np.concatenate(geoms)
+        view = np.concatenate(views)
+        if voxel is not None:
+            index = voxel_downsample(world, voxel)
+            world, geom_ids, view = world[index], geom_ids[index], view[index]
+        inverse = geometry.inverse(frame)
+        local = geometry.transform_points(inverse, world) if len(world) else world
+        return DepthScan(
+            points=local,
+            geom_ids=geom_ids,
+            body_ids=self.model.geom_bodyid[geom_ids],
+            view=view,
+            camera_poses=poses.copy(),
+            frame_pose=np.asarray(frame, dtype=float).copy(),
+        )
+
+    def _body_ids(self, bodies: Sequence[int | str]) -> np.ndarray:
+        ids = []
+        for body in bodies:
+            if isinstance(body, str):
+                bid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, body)
+                if bid < 0:
+                    names = [self.model.body(i).name for i in range(self.model.nbody)]
+                    raise InvalidArgumentError(f"no body named {body!r}; bodies: {names}")
+                ids.append(bid)
+            elif isinstance(body, int | np.integer) and 0 <= body < self.model.nbody:
+                ids.append(int(body))
+            else:
+                raise InvalidArgumentError(
+                    f"bodies must be names or ids in [0, {self.model.nbody}), got {body!r}"
+                )
+        return np.asarray(ids)
+
+
+def _pose(value, name: str) -> np.ndarray:
+    pose = np.asarray(value, dtype=float).reshape(-1)
+    if pose.shape != (7,) or not np.isfinite(pose).all():
+        raise InvalidArgumentError(f"{name} must be 7 finite numbers [qw qx qy qz x y z]")
+    norm = np.linalg.norm(pose[:4])
+    if norm < 1e-9:
+        raise InvalidArgumentError(f"{name} has a zero quaternion")
+    pose[:4] /= norm
+    return pose

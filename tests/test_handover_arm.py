@@ -1,0 +1,169 @@
+"""The planner's interfaces: batched forward kinematics and the batched collision query."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from kopt_gym import geometry
+from kopt_gym.collision import SurfacePoints
+from kopt_gym.envs.handover import robot
+from kopt_gym.envs.handover.arm import ArmKinematics, make_arm_checker
+from kopt_gym.envs.handover.scene import ROBOT_PREFIX, build_scene
+from kopt_gym.errors import InvalidArgumentError
+
+
+@pytest.fixture(scope="module")
+def scene():
+    model = build_scene("can")
+    return model, ArmKinematics(model, ROBOT_PREFIX)
+
+
+def _random_configurations(kinematics, n, seed):
+    rng = np.random.default_rng(seed)
+    low, high = kinematics.joint_limits.T
+    return rng.uniform(low, high, (n, 7)), rng.uniform(0, kinematics.max_opening, n)
+
+
+@pytest.mark.parametrize("where", ["scene", "arm alone"])
+def test_forward_kinematics_matches_mj_kinematics(scene, where):
+    model, kinematics = scene
+    if where == "arm alone":
+        model = robot.panda_model()
+        kinematics = ArmKinematics(model)
+    data = mujoco.MjData(model)
+    q, opening = _random_configurations(kinematics, 50, seed=1)
+    fk = kinematics.forward(q, opening)
+    site = model.site(kinematics.prefix + robot.TOOL_SITE).id
+    for i in range(len(q)):
+        data.qpos[kinematics.qpos_index] = np.r_[q[i], opening[i] / 2, opening[i] / 2]
+        mujoco.mj_kinematics(model, data)
+        np.testing.assert_allclose(fk.positions[i], data.xpos[kinematics.body_ids], atol=1e-12)
+        rotations = data.xmat[kinematics.body_ids].reshape(-1, 3, 3)
+        np.testing.assert_allclose(fk.rotations[i], rotations, atol=1e-12)
+        np.testing.assert_allclose(fk.tool[i, 4:], data.site_xpos[site], atol=1e-12)
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, data.site_xmat[site])
+        assert abs(quat @ fk.tool[i, :4]) == pytest.approx(1.0, abs=1e-12)  # q or -q
+
+
+def test_tool_frame_limits_and_gripper_stroke(scene):
+    model, kinematics = scene
+    assert kinematics.max_opening == pytest.approx(0.068)  # the paper's Schunk PG 70
+    assert kinematics.joint_limits.shape == (7, 2)
+    assert np.all(kinematics.joint_limits[:, 0] < kinematics.joint_limits[:, 1])
+    np.testing.assert_allclose(kinematics.base_pose[4:], [0, 0, 0.75])
+    tool = kinematics.tool_pose(robot.HOME_QPOS)
+    assert tool.shape == (7,)
+    # the ready posture points the tool (z axis) down
+    axis = geometry.as_rotation(tool[:4]).as_matrix()[0][:, 2]
+    assert axis[2] < -0.99
+    # the tool centre sits between the finger pads: equidistant from the two finger bodies
+    fk = kinematics.forward(robot.HOME_QPOS, 0.05)
+    left, right = fk.positions[0, 7], fk.positions[0, 8]
+    assert np.linalg.norm(left - right) == pytest.approx(0.05, abs=1e-9)
+    assert kinematics.within_limits(robot.HOME_QPOS[None])[0]
+    with pytest.raises(InvalidArgumentError, match=r"\(B, 7\)"):
+        kinematics.forward(np.zeros((3, 6)))
+    with pytest.raises(InvalidArgumentError, match="prefix"):
+        ArmKinematics(model, "nope/")
+
+
+def test_link_spheres_cover_the_collision_geometry(scene):
+    model, kinematics = scene
+    checker = make_arm_checker("can")
+    spheres = checker.spheres
+    for index, body in enumerate(kinematics.body_ids):
+        points = SurfacePoints.from_body(model, int(body), spacing=0.004, rng=0).points
+        centres, radii = (
+            spheres.centre[spheres.body == index],
+            spheres.radius[spheres.body == index],
+        )
+        gap = (np.linalg.norm(points[:, None] - centres[None], axis=2) - radii).min(axis=1)
+        assert gap.max() <= 0.0, kinematics.bodies[index]
+
+
+def test_collision_query_is_conservative_against_mujoco_contacts(scene):
+    """Every contact MuJoCo finds between the moving arm and the table, the person's hand or
+    the object is flagged by the query (spheres over-approximate the links)."""
+    model, kinematics = scene
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    body = model.body("object").id
+    object_pose = np.concatenate([data.xquat[body], data.xpos[body]])
+    checker = make_arm_checker("can")
+    q, opening = _random_configurations(kinematics, 400, seed=2)
+    # add configurations reaching around the object, where person and object contacts happen
+    rng = np.random.default_rng(3)
+    near = np.clip(robot.HOME_QPOS + rng.normal(0, 0.5, (400, 7)), *kinematics.joint_limits.T)
+    q, opening = np.concatenate([q, near]), np.concatenate([opening, np.full(400, 0.068)])
+    clearance = checker.check(q, object_pose, opening)
+    robot_geoms = set(np.flatnonzero(np.isin(model.geom_bodyid, kinematics.body_ids)))
+    groups = {
+        "table": {model.geom("table").id, model.geom("floor").id},
+        "person": set(np.flatnonzero(model.geom_bodyid == model.body("person_hand").id)),
+        "object": set(np.flatnonzero(model.geom_bodyid == body)),
+    }
+    flagged = {
+        "table": clearance.min_table() < 0,
+        "person": clearance.min_person() < 0,
+        "object": clearance.min_object() < 0,
+    }
+    seen = dict.fromkeys(groups, 0)
+    for i in range(len(q)):
+        data.qpos[kinematics.qpos_index] = np.r_[q[i], opening[i] / 2, opening[i] / 2]
+        mujoco.mj_forward(model, data)
+        for contact in (data.contact[j] for j in range(data.ncon)):
+            a, b = int(contact.geom[0]), int(contact.geom[1])
+            other = b if a in robot_geoms else a if b in robot_geoms else None
+            for name, geoms in groups.items():
+                if other in geoms and contact.dist < -1e-4:
+                    seen[name] += 1
+                    assert flagged[name][i], (name, i)
+    assert seen["table"] > 20 and seen["person"] > 0 and seen["object"] > 0
+    # and it is not hopelessly conservative: the ready posture is free
+    free = checker.check(robot.HOME_QPOS[None], object_pose, 0.068)
+    assert not free.collides(margin=0.0)[0]
+
+
+def test_collision_query_follows_the_object_pose_and_uses_the_given_cloud(scene):
+    _, kinematics = scene
+    checker = make_arm_checker("can")
+    tool = kinematics.tool_pose(robot.HOME_QPOS, 0.068)
+    # the object just below the open gripper, then moved far away
+    below = np.array([1.0, 0, 0, 0, *(tool[4:] - [0, 0, 0.03])])
+    close = checker.check(robot.HOME_QPOS[None], below, 0.068)
+    assert close.min_object()[0] < 0  # the can's top is between the fingers: the pads touch it
+    assert close.min_person()[0] > 0.0
+    away = below.copy()
+    away[4] += 0.5
+    assert np.isinf(checker.check(robot.HOME_QPOS[None], away, 0.068).min_object()[0])
+    one_point = make_arm_checker("can", np.zeros((1, 3)))
+    assert one_point.check(robot.HOME_QPOS[None], away, 0.068).min_object()[0] == np.inf
+    batch = np.repeat(robot.HOME_QPOS[None], 3, axis=0)
+    poses = np.stack([below, away, below])
+    result = checker.check(batch, poses, 0.068)
+    assert result.table.shape == (3, 9)
+    assert result.min_object()[1] == np.inf and result.min_object()[0] == result.min_object()[2]
+    # the fingers can be left out of the object check (a planner checking a grip does that)
+    assert result.min_object(bodies=range(7))[0] > result.min_object()[0]
+    with pytest.raises(InvalidArgumentError, match="object_pose"):
+        checker.check(batch, poses[:2], 0.068)
+    with pytest.raises(InvalidArgumentError, match="object points"):
+        make_arm_checker("can", np.zeros((0, 3)))
+
+
+def test_batched_matrix_to_quaternion_matches_scipy():
+    from scipy.spatial.transform import Rotation
+
+    from kopt_gym.envs.handover.arm import _matrices_to_quats
+
+    rotations = Rotation.random(2000, random_state=0)
+    # include the four branches' worst cases: near-identity and half turns about each axis
+    special = Rotation.from_rotvec(np.pi * np.eye(3) * 0.999999)
+    rotations = Rotation.concatenate([rotations, special, Rotation.identity(1)])
+    quat = _matrices_to_quats(rotations.as_matrix())
+    expected = rotations.as_quat(scalar_first=True)
+    np.testing.assert_allclose(np.abs(np.sum(quat * expected, axis=1)), 1.0, atol=1e-12)
+    assert np.all(quat[:, 0] >= 0)

@@ -1,0 +1,66 @@
+"""The scripted reference policy solves a slow handover (needs mink: the [baselines] extra)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import kopt_gym  # noqa: F401  (registers the envs)
+from kopt_gym import geometry
+from kopt_gym.errors import InvalidArgumentError
+
+pytest.importorskip("mink")
+
+from baselines.handover_benchmark import run_cell, summarize_cell  # noqa: E402
+from baselines.scripted_handover import ScriptedHandoverPolicy, top_grasp_poses  # noqa: E402
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("control", ["delta", "absolute"])
+def test_scripted_policy_takes_a_slowly_moving_can(control):
+    env = gym.make("kopt_gym/Handover-v0", object="can", motion="random", speed=0.03,
+                   control=control)  # fmt: skip
+    policy = ScriptedHandoverPolicy(env)
+    for seed in (0, 1):
+        obs, info = env.reset(seed=seed)
+        policy.reset(obs, info)
+        released_at = None
+        while True:
+            obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+            if info["released"] and released_at is None:
+                released_at = info["time"]
+                # the person let go only once both fingers held the object
+                assert info["contacts"]["left_finger_object"]
+                assert info["contacts"]["right_finger_object"]
+            if terminated or truncated:
+                break
+        assert info["outcome"] == "success" and info["is_success"], (control, seed)
+        # held for the 2 s after the release, and the object is still between the fingers
+        assert info["time"] - released_at == pytest.approx(2.0, abs=env.unwrapped.dt)
+        assert geometry.position_error(info["tool_pose"], info["object_pose"]) < 0.08
+        assert policy.history[-3:] == ["approach", "close", "hold"]
+
+
+@pytest.mark.slow
+def test_benchmark_cell_counts_outcomes():
+    episodes = run_cell("big_can", "track_translate", seeds=[0, 1], env_kwargs={"speed": 0.05})
+    summary = summarize_cell(episodes)
+    assert summary["episodes"] == 2
+    assert sum(summary["outcomes"].values()) == 2
+    assert summary["success_rate"] == summary["outcomes"]["success"] / 2
+    low, high = summary["success_ci95"]
+    assert 0 <= low <= summary["success_rate"] <= high <= 1
+
+
+def test_top_grasps_straddle_the_object_and_point_down_its_axis():
+    for name in ("can", "lego_toy", "blue_jug"):
+        grasps = top_grasp_poses(name)
+        assert grasps.shape == (2, 7)
+        axes = geometry.as_rotation(grasps[:, :4]).as_matrix()
+        np.testing.assert_allclose(axes[:, :, 2], [[0, 0, -1], [0, 0, -1]], atol=1e-12)
+        np.testing.assert_allclose(np.abs(axes[:, 1, 1]), 1.0)  # jaws along the object's y
+    with pytest.raises(InvalidArgumentError, match="no scripted grasp"):
+        top_grasp_poses("teapot")
+    with pytest.raises(InvalidArgumentError, match="Handover-v0"):
+        ScriptedHandoverPolicy(gym.make("kopt_gym/Push-v0"))

@@ -1,0 +1,146 @@
+"""The simulated depth scanner (kopt_gym.scanner), on small fixture scenes."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from kopt_gym import geometry
+from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.scanner import (
+    DepthCamera,
+    DepthNoise,
+    DepthScanner,
+    look_at,
+    orbit_viewpoints,
+    voxel_downsample,
+)
+
+# A 10 cm cube on a table, a "hand" sphere in front of its -x face, a robot box in group 3.
+SCENE = """
+<mujoco>
+  <worldbody>
+    <geom name="table" type="box" size="0.5 0.5 0.02" pos="0 0 -0.02"/>
+    <body name="cube" pos="0 0 0.05" euler="0 0 30" >
+      <freejoint/>
+      <geom name="cube" type="box" size="0.05 0.05 0.05" group="1"/>
+    </body>
+    <body name="hand" pos="-0.2 0 0.05">
+      <geom name="hand" type="sphere" size="0.03" group="1"/>
+    </body>
+    <geom name="robot" type="box" size="0.02 0.02 0.02" pos="-0.4 0 0.3" group="3"/>
+  </worldbody>
+</mujoco>
+"""
+
+
+@pytest.fixture(scope="module")
+def scene():
+    model = mujoco.MjModel.from_xml_string(SCENE)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    return model, data
+
+
+def _cube_distance(model, data, world_points):
+    """Distance of world points to the cube's surface (m)."""
+    body = model.body("cube").id
+    pose = np.concatenate([data.xquat[body], data.xpos[body]])
+    local = geometry.transform_points(geometry.inverse(pose), world_points)
+    q = np.abs(local) - 0.05
+    outside = np.linalg.norm(np.maximum(q, 0), axis=1)
+    return np.abs(outside + np.minimum(q.max(axis=1), 0))
+
+
+def test_look_at_points_the_camera_minus_z_axis_at_the_target():
+    pose = look_at([1.0, -0.5, 0.8], [0.0, 0.2, 0.1])
+    rot = geometry.as_rotation(pose[:4]).as_matrix()[0]
+    view = np.array([0.0, 0.2, 0.1]) - pose[4:]
+    np.testing.assert_allclose(-rot[:, 2], view / np.linalg.norm(view), atol=1e-12)
+    assert rot[2, 1] > 0  # camera y has an upward component
+    with pytest.raises(InvalidArgumentError, match="parallel"):
+        look_at([0, 0, 1], [0, 0, 0])
+
+
+def test_noiseless_scan_lies_exactly_on_the_object(scene):
+    model, data = scene
+    camera = DepthCamera(64, 48, noise=DepthNoise.noiseless(), min_range=0.1)
+    scanner = DepthScanner(model, camera)
+    views = orbit_viewpoints([0, 0, 0.05], 0.5, np.radians([45, 135, 225, 315]), math.radians(30))
+    scan = scanner.scan(data, views, bodies=["cube"])
+    assert len(scan) > 500
+    assert set(scan.body_ids) == {model.body("cube").id}
+    assert _cube_distance(model, data, scan.world_points()).max() < 1e-9
+    assert set(np.unique(scan.view)) == {0, 1, 2, 3}
+
+
+def test_noisy_scan_is_within_the_depth_noise_and_skips_other_bodies(scene):
+    model, data = scene
+    noise = DepthNoise()
+    scanner = DepthScanner(model, DepthCamera(80, 60, noise=noise))
+    views = orbit_viewpoints([0, 0, 0.05], 0.6, np.radians([150, 180, 210]), math.radians(25))
+    everything = scanner.scan(data, views, rng=0)
+    # the hand sphere and the table are seen, the group-3 robot only with all groups on
+    seen = set(everything.body_ids)
+    assert {model.body("hand").id, 0, model.body("cube").id} <= seen
+    scan = scanner.scan(data, views, bodies=["cube"], rng=0)
+    assert set(scan.body_ids) == {model.body("cube").id}
+    distance = _cube_distance(model, data, scan.world_points())
+    sigma = noise.std(0.7)  # the farthest cube points are ~0.65 m away
+    assert distance.max() < 5 * sigma
+    assert 0.3 * sigma < distance.mean() < 1.5 * sigma  # it is noisy, at about that level
+    # the hand occludes part of the cube's -x side: fewer points than without the hand
+    group = np.array([0, 1, 0, 0, 0, 0], dtype=np.uint8)
+    grouped = DepthScanner(model, DepthCamera(80, 60, noise=noise), geomgroup=group)
+    grouped_scan = grouped.scan(data, views, rng=0)
+    assert 0 not in set(grouped_scan.body_ids)  # the table (group 0) is not seen
+
+
+def test_points_come_out_in_the_requested_frame(scene):
+    model, data = scene
+    scanner = DepthScanner(model, DepthCamera(48, 36, noise=DepthNoise.noiseless(), min_range=0))
+    body = model.body("cube").id
+    pose = np.concatenate([data.xquat[body], data.xpos[body]])
+    views = orbit_viewpoints(pose[4:], 0.4, [0.3, 2.0], 0.5)
+    scan = scanner.scan(data, views, bodies=[body], frame_pose=pose)
+    assert np.abs(scan.points).max() <= 0.05 + 1e-9  # inside the cube's box in its own frame
+    np.testing.assert_allclose(scan.world_points(), scanner.scan(data, views, bodies=[body]).points)
+
+
+def test_range_limits_and_same_seed_same_scan(scene):
+    model, data = scene
+    far = DepthScanner(model, DepthCamera(32, 24, min_range=0.35, max_range=0.4))
+    views = orbit_viewpoints([0, 0, 0.05], 1.0, [0.0], 0.4)
+    assert len(far.scan(data, views, bodies=["cube"], rng=1)) == 0
+    scanner = DepthScanner(model, DepthCamera(32, 24))
+    a = scanner.scan(data, views, rng=3)
+    b = scanner.scan(data, views, rng=3)
+    np.testing.assert_array_equal(a.points, b.points)
+
+
+def test_voxel_downsample_keeps_one_measured_point_per_voxel():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(0, 0.1, (5000, 3))
+    keep = voxel_downsample(points, 0.02)
+    cells = np.floor(points[keep] / 0.02).astype(int)
+    assert len(np.unique(cells, axis=0)) == len(keep) == 125
+    with pytest.raises(InvalidArgumentError, match="voxel"):
+        voxel_downsample(points, 0.0)
+
+
+def test_bad_arguments_are_rejected(scene):
+    model, data = scene
+    with pytest.raises(InvalidArgumentError, match="fovy"):
+        DepthCamera(fovy=4.0)
+    with pytest.raises(InvalidArgumentError, match="dropout"):
+        DepthNoise(dropout=1.0)
+    scanner = DepthScanner(model, DepthCamera(8, 6))
+    with pytest.raises(InvalidArgumentError, match="camera_poses"):
+        scanner.scan(data, np.zeros((2, 6)))
+    with pytest.raises(InvalidArgumentError, match="no body named"):
+        scanner.scan(data, look_at([1, 0, 0.5], [0, 0, 0]), bodies=["nope"])
+    with pytest.raises(InvalidArgumentError, match="geomgroup"):
+        DepthScanner(model, geomgroup=[1, 1])
