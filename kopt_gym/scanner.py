@@ -119,7 +119,7 @@ class DepthCamera:
         return rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class DepthScan:
     """A stitched partial point cloud.
 
@@ -141,6 +141,17 @@ class DepthScan:
 
     def __len__(self) -> int:
         return len(self.points)
+
+    def __eq__(self, other: object) -> bool:
+        """Equal when every array is equal (so same-seed scans compare equal)."""
+        if not isinstance(other, DepthScan):
+            return NotImplemented
+        return all(
+            np.array_equal(getattr(self, f.name), getattr(other, f.name))
+            for f in dataclasses.fields(self)
+        )
+
+    __hash__ = None  # type: ignore[assignment]  (holds arrays)
 
     def world_points(self) -> np.ndarray:
         """The points in the world frame ``(N, 3)``."""

@@ -85,17 +85,25 @@ def main(argv: list[str] | None = None) -> dict:
         fk = _rate(lambda q=q: kinematics.forward(q, 0.068), batch, seconds)
         tool = _rate(lambda q=q: kinematics.tool_pose(q, 0.068), batch, seconds)
         check = _rate(lambda q=q: checker.check(q, object_pose, 0.068), batch, seconds)
-        rows.append({"batch": batch, "fk_per_s": fk, "tool_per_s": tool, "check_per_s": check})
+        no_self = _rate(
+            lambda q=q: checker.check(q, object_pose, 0.068, self_collision=False), batch, seconds
+        )
+        rows.append(
+            {"batch": batch, "fk_per_s": fk, "tool_per_s": tool, "check_per_s": check,
+             "check_no_self_per_s": no_self}
+        )  # fmt: skip
 
     print(f"reference: mj_kinematics loop {reference:,.0f} configurations/s "
           f"(cloud of {len(checker.object_points)} points, {len(checker.spheres.radius)} link "
           f"spheres, {len(checker._pair_a)} self-collision sphere pairs)\n")  # fmt: skip
-    print("| batch | FK configs/s | x loop | collision query configs/s | x loop | "
-          "query ms per 3000 |\n|---|---|---|---|---|---|")  # fmt: skip
+    print("| batch | FK configs/s | x loop | tool pose only configs/s | collision query "
+          "configs/s | x loop | query ms per 3000 | query without self-collision configs/s |\n"
+          "|---|---|---|---|---|---|---|---|")  # fmt: skip
     for r in rows:
         print(f"| {r['batch']} | {r['fk_per_s']:,.0f} | {r['fk_per_s'] / reference:.1f} | "
-              f"{r['check_per_s']:,.0f} | {r['check_per_s'] / reference:.2f} | "
-              f"{3000 / r['check_per_s'] * 1000:.1f} |")  # fmt: skip
+              f"{r['tool_per_s']:,.0f} | {r['check_per_s']:,.0f} | "
+              f"{r['check_per_s'] / reference:.2f} | {3000 / r['check_per_s'] * 1000:.1f} | "
+              f"{r['check_no_self_per_s']:,.0f} |")  # fmt: skip
     report = {
         "reference_mj_kinematics_loop_per_s": reference,
         "rows": rows,

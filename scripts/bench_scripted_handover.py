@@ -137,6 +137,13 @@ def main(argv: list[str] | None = None) -> dict:
     if sweep:
         print(f"\n## Success and time to release vs object speed ({episodes} episodes per cell)\n")
         print(speed_table(sweep))
+        merged = {
+            f"{name} @ {speed:g} m/s": cells
+            for speed, results_at in sweep.items()
+            for name, cells in results_at.items()
+        }
+        print("\nFailures in the sweep:\n")
+        print(failure_table(merged))
 
     speed = None
     if not args.no_speed:

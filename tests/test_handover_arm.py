@@ -146,6 +146,7 @@ def test_collision_query_follows_the_object_pose_and_uses_the_given_cloud(scene)
     result = checker.check(batch, poses, 0.068)
     assert result.table.shape == (3, 9)
     assert result.min_object()[1] == np.inf and result.min_object()[0] == result.min_object()[2]
+    assert np.isinf(checker.check(batch, poses, 0.068, self_collision=False).self_collision).all()
     # the fingers can be left out of the object check (a planner checking a grip does that)
     assert result.min_object(bodies=range(7))[0] > result.min_object()[0]
     with pytest.raises(InvalidArgumentError, match="object_pose"):

@@ -106,10 +106,11 @@ def test_tracker_noise_is_on_by_default_and_only_the_pose_is_tracked():
 def test_scan_returns_object_points_within_the_depth_noise_none_on_hand_or_table():
     env = _make(object="dishwash")
     _, info = env.reset(seed=2)
-    cloud = info["object_cloud"]
+    scan = info["object_scan"]
+    cloud = scan.points
     assert cloud.shape[1] == 3 and len(cloud) > 300
-    assert info["scan_viewpoints"].shape == (4, 7)
-    scan = env.object_cloud
+    assert scan.camera_poses.shape == (4, 7)
+    assert scan is env.object_scan
     assert set(scan.body_ids) == {env.model.body("object").id}
     # every point lies on the true surface (dense surface points, 1.5 mm apart) up to the noise
     surface = object_surface("dishwash", spacing=0.0015)
@@ -124,7 +125,7 @@ def test_scan_returns_object_points_within_the_depth_noise_none_on_hand_or_table
     assert np.ptp(cloud[:, 0]) > 0.05 and np.ptp(cloud[:, 1]) > 0.03
     # the same seed gives the same cloud
     _, again = env.reset(seed=2)
-    np.testing.assert_array_equal(again["object_cloud"], cloud)
+    np.testing.assert_array_equal(again["object_scan"].points, cloud)
 
 
 def test_gripper_stroke_and_the_release_needs_a_closed_grasp():
@@ -176,9 +177,22 @@ def test_episode_truncates_with_timeout_and_her_reward_is_batched():
         if terminated or truncated:
             break
     assert truncated and env._step_count == 30 and info["outcome"] == "timeout"
+    with pytest.raises(InvalidArgumentError, match="call reset"):
+        env.step(HOLD)
     achieved = np.stack([obs["achieved_goal"]] * 4)
     desired = achieved.copy()
     desired[1:, 4] += [0.01, 0.1, 1.0]
     rewards = env.compute_reward(achieved, desired, {})
     np.testing.assert_array_equal(rewards, [0, 0, -1, -1])
     assert reward == env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+
+
+def test_vector_env_batches_the_infos():
+    """Variable-size scans must not break Gymnasium's info batching."""
+    envs = gym.make_vec("kopt_gym/Handover-v0", num_envs=2, vectorization_mode="sync")
+    obs, info = envs.reset(seed=0)
+    assert obs["observation"].shape == (2, 23)
+    assert len(info["object_scan"][0]) != len(info["object_scan"][1])
+    obs, *_, info = envs.step(np.zeros((2, 9), dtype=np.float32))
+    assert info["object_pose"].shape == (2, 7)
+    envs.close()

@@ -591,10 +591,12 @@ class ArmCollisionChecker:
         object_pose: np.ndarray,
         opening: float | np.ndarray = 0.0,
         person: bool = True,
+        self_collision: bool = True,
     ) -> ArmClearance:
         """Clearances of configurations ``q`` ``(B, 7)`` with the object at ``object_pose``
         (``(7,)`` shared or ``(B, 7)``, world) and the person's hand holding it (``person=False``
-        after the person has let go)."""
+        after the person has let go). ``self_collision=False`` skips the arm-arm pairs (about a
+        third of the cost; ``self_collision`` is then inf)."""
         centres = self.sphere_centres(q, opening)  # (3, S, B) float32
         n_spheres, batch = centres.shape[1:]
         radius = self._radius32[:, None]  # (S, 1)
@@ -627,7 +629,7 @@ class ArmCollisionChecker:
         if near.any():
             dist, _ = self._tree.query(local[:, near].T)
             object_d[near] = dist - np.broadcast_to(radius, near.shape)[near]
-        if len(self._pair_a):
+        if self_collision and len(self._pair_a):
             a, b = self._pair_a, self._pair_b
             gap_sq = (centres[0, a] - centres[0, b]) ** 2
             gap_sq += (centres[1, a] - centres[1, b]) ** 2

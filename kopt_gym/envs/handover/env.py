@@ -151,8 +151,10 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
     ``robot_table``, ``robot_person``, ``left_finger_object``, ``right_finger_object``,
     ``object_table``, ``arm_object``), ``released`` (the person has let go), ``time`` (s),
     ``is_success``; at the episode's end ``outcome``. ``reset``'s info also holds
-    ``object_cloud`` (K, 3), the scanned partial cloud in the object's body frame (m, the
-    frame the tracker reports), and ``scan_viewpoints`` (4, 7).
+    ``object_scan``, the :class:`~kopt_gym.scanner.DepthScan` of the reset: ``points`` (K, 3),
+    the partial cloud in the object's body frame (m, the frame the tracker reports), and the
+    four ``camera_poses`` (one object, not arrays, so that vector envs can batch the info; also
+    :attr:`object_scan` of the env).
 
     For planners: :meth:`arm_kinematics` (batched forward kinematics, tool frame, joint limits)
     and :meth:`collision_checker` (batched collision query) work without stepping the env.
@@ -281,7 +283,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         self._sparse = reward_type == "sparse"
         self._reset_options: dict[str, Any] = {}
         self._kinematics: ArmKinematics | None = None
-        self.object_cloud: DepthScan | None = None
+        self.object_scan: DepthScan | None = None
         self._init_episode_state()
 
     # ------------------------------------------------------------------ set-up
@@ -442,7 +444,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         self._tracked = self.tracker.observe(object_pose)
         self._capture_time = 0.0
         self._next_update = 1.0 / self.tracker_hz
-        self.object_cloud = self.scan(rng) if self.scan_on_reset else None
+        self.object_scan = self.scan(rng) if self.scan_on_reset else None
         self._contacts = self._contact_flags()
         return self._get_obs()
 
@@ -455,6 +457,11 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
             )
         if not np.isfinite(action).all():
             raise InvalidArgumentError(f"action must be finite, got {action}")
+        if self._step_count >= self.max_steps:
+            raise InvalidArgumentError(
+                f"the episode was truncated after episode_seconds = {self.episode_seconds:g} s; "
+                "call reset() before stepping again"
+            )
         action = np.minimum(np.maximum(action, -1.0), 1.0)
         low, high = self._joint_low, self._joint_high
         if self.control == "delta":  # a step within the speed limits by construction
@@ -521,9 +528,8 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
 
     def _get_reset_info(self) -> dict[str, Any]:
         info = self._observe(self._object_pose())[1]
-        if self.object_cloud is not None:
-            info["object_cloud"] = self.object_cloud.points.copy()
-            info["scan_viewpoints"] = self.object_cloud.camera_poses.copy()
+        if self.object_scan is not None:
+            info["object_scan"] = self.object_scan
         return info
 
     # ------------------------------------------------------------------ for planners
@@ -538,12 +544,12 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         person's hand and the object. ``object_points`` ``(K, 3)`` (object frame, m) default to
         the cloud scanned at the last reset, as a planner would see the object."""
         if object_points is None:
-            if self.object_cloud is None or len(self.object_cloud) == 0:
+            if self.object_scan is None or len(self.object_scan) == 0:
                 raise InvalidArgumentError(
                     "no scanned object cloud: reset the env with scan_on_reset=True or pass "
                     "object_points"
                 )
-            object_points = self.object_cloud.points
+            object_points = self.object_scan.points
         return make_arm_checker(self.object_name, object_points, self.model)
 
     def scan(self, rng: np.random.Generator | int | None = None) -> DepthScan:
