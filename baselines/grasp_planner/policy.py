@@ -1,0 +1,433 @@
+"""The moving-object grasp planner (Algorithm 1) as a policy on ``kopt_gym/Handover-v0``.
+
+Every control cycle (one env step, 1/30 s):
+
+- steps 6-8: the tracked object pose from the observation (optionally extrapolated to the
+  present from the last two tracker updates: the "beat it" option ``extrapolate``), and the
+  pose update ``s`` (eq. 5);
+- steps 9-13: all N trajectories carried into the current object frame (eqs. 4, 6) and solved by
+  the anytime IK in one batch (eq. 7), errors eqs. (8)-(9), a collision counted as
+  ``collision_penalty`` extra error;
+- step 14: hysteresis selection, eq. (10);
+- steps 15-17: the local planner (one collision-checked joint step towards the approach waypoint
+  ``c_1r``) or, when ``||c^c - c_1r||^2 > delta_c`` (eq. 11), the global planner (PRM), whose
+  path is then followed at the joint speed limits (its goal re-targeted while the object moves);
+- steps 18-21: once permitted to grasp (the tool has stayed within ``grasp_tolerance`` of the
+  approach waypoint for ``settle_time``, the simulated person's permission), the grasp
+  trajectory is executed relative to the moving object: approach to the grip waypoint over
+  ``approach_time``, close, and set the release flag (the env lets the person let go once both
+  fingers touch).
+
+The planner sees only the observation (joint angles, gripper opening, tracked pose and its age)
+and the partial cloud scanned at reset (``info["object_scan"]``), never the true pose or mesh.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from baselines.grasp_planner.contact_model import GraspGenerator, default_generator, scan_features
+from baselines.grasp_planner.hypotheses import GraspHypotheses, backed_off
+from baselines.grasp_planner.ik import DifferentialEvolutionIK, IKSettings, JacobianIK
+from baselines.grasp_planner.planners import LocalPlanner, PRMPlanner, densify
+from baselines.grasp_planner.selection import (
+    HysteresisSelector,
+    check_threshold,
+    use_global_planner,
+)
+from baselines.grasp_planner.task_space import DEFAULT_A
+from kopt_gym import geometry
+from kopt_gym.envs.handover import robot
+from kopt_gym.envs.handover.env import OBS_SLICES, HandoverEnv
+from kopt_gym.envs.handover.motions import min_jerk
+from kopt_gym.errors import InvalidArgumentError
+
+__all__ = ["GraspPlannerPolicy", "IK_METHODS", "CycleRecord"]
+
+IK_METHODS = ("de", "jacobian")
+
+
+class CycleRecord(dict):
+    """One control cycle's record: ``time`` (s), ``phase``, ``current`` (r), ``next_best``,
+    ``error`` (eps_r, eq. 9), ``best_error``, ``planner`` (``local``/``global``/``path``/
+    ``grasp``), ``switch`` (a global plan started), ``changed`` (r changed), ``ik_seconds``,
+    ``cycle_seconds``, ``ik_calls``."""
+
+
+class GraspPlannerPolicy:
+    """Algorithm 1 on Handover-v0 (see the module docstring).
+
+    Args:
+        env_or_spec: a (wrapped) Handover-v0 env, its ``EnvSpec``, or the env's keyword
+            arguments as a dict; the policy reads the arm's kinematics, the scene's collision
+            geometry and the control step from it (never stepping it).
+        n_hypotheses: N, the first N generated trajectories followed (the paper's 20).
+        delta_w: eq. (10)'s hysteresis offset (paper 2.0; 0 switches to any better one,
+            ``inf`` never switches: a fixed grasp).
+        delta_c: eq. (11)'s planner switching threshold (rad^2, paper 0.2), in (0, 10].
+        a: eq. (8)'s weight (paper 0.4).
+        ik: ``"de"`` (the paper's differential-evolution IK) or ``"jacobian"`` (mink).
+        ik_settings: :class:`IKSettings` of the DE IK (default: 8 individuals, 2 generations
+            per cycle plus one Gauss-Newton polish step, see :class:`IKSettings`; the
+            population carries over between cycles).
+        extrapolate: predict the object pose to the present (constant velocity from the last
+            two tracker updates, plus ``lead`` s for the servos' lag).
+        generator: the grasp generator (default: trained on the two training objects).
+        global_planning_time: PRM time budget (s).
+        permit_grasp: False tracks the object without ever grasping (the paper's
+            semi-controlled experiments, Tables 2-3).
+        seed: seeds the IK's evolution.
+    """
+
+    def __init__(
+        self,
+        env_or_spec,
+        n_hypotheses: int = 20,
+        delta_w: float = 2.0,
+        delta_c: float = 0.2,
+        a: float = DEFAULT_A,
+        ik: str = "de",
+        ik_settings: IKSettings | None = None,
+        extrapolate: bool = True,
+        lead: float = 0.1,
+        generator: GraspGenerator | None = None,
+        settle_time: float = 0.3,
+        approach_time: float = 1.0,
+        grasp_tolerance: tuple[float, float] = (0.025, math.radians(20.0)),
+        collision_margin: float = 0.005,
+        collision_penalty: float = 10.0,
+        global_planning_time: float = 0.5,
+        permit_grasp: bool = True,
+        seed: int = 0,
+    ) -> None:
+        if not (isinstance(n_hypotheses, int | np.integer) and n_hypotheses >= 1):
+            raise InvalidArgumentError(f"n_hypotheses must be an int >= 1, got {n_hypotheses!r}")
+        if not (isinstance(delta_w, int | float) and (delta_w >= 0)):
+            raise InvalidArgumentError(f"delta_w must be a number >= 0 (or inf), got {delta_w!r}")
+        self.delta_c = check_threshold("delta_c", delta_c, 0.0, 10.0)
+        if self.delta_c == 0:
+            raise InvalidArgumentError("delta_c must be > 0 rad^2 (paper: 0.2)")
+        if ik not in IK_METHODS:
+            raise InvalidArgumentError(f"unknown ik {ik!r}; valid: {', '.join(IK_METHODS)}")
+        self.env = _base_env(env_or_spec)
+        if self.env.control != "delta":
+            raise InvalidArgumentError(
+                "GraspPlannerPolicy drives the env's joint targets by deltas: make the env with "
+                "control='delta' (the default)"
+            )
+        self.n_hypotheses = int(n_hypotheses)
+        self.delta_w = float(delta_w)
+        self.a = check_threshold("a", a, 0.0, 1.0)
+        self.ik_method = ik
+        self.extrapolate = bool(extrapolate)
+        self.lead = check_threshold("lead", lead, 0.0, 1.0)
+        self.settle_time = check_threshold("settle_time", settle_time)
+        self.approach_time = check_threshold("approach_time", approach_time, 0.05)
+        self.grasp_tolerance = tuple(float(t) for t in grasp_tolerance)
+        self.collision_penalty = float(collision_penalty)
+        self.dt = self.env.dt
+        self.max_step = robot.MAX_JOINT_SPEED * self.dt
+        self.kinematics = self.env.arm_kinematics()
+        self.low, self.high = self.kinematics.joint_limits.T
+        self.generator = generator if generator is not None else default_generator()
+        settings = ik_settings or IKSettings(
+            a=self.a, collision_margin=collision_margin, collision_penalty=collision_penalty,
+            population=8, max_generations=2, polish_steps=1,
+        )  # fmt: skip
+        self.ik_settings = settings
+        self.seed = seed
+        self.global_planning_time = float(global_planning_time)
+        self.collision_margin = float(collision_margin)
+        self.permit_grasp = bool(permit_grasp)
+        self.checker = None
+        self.hypotheses: GraspHypotheses | None = None
+        self.reset()
+
+    # ------------------------------------------------------------------ episode set-up
+    def reset(self, obs: dict | None = None, info: dict | None = None) -> None:
+        """Start an episode: after ``env.reset``, with its observation and info (the info's
+        ``object_scan`` gives the cloud the grasps are generated on, Algorithm 1 steps 1-4)."""
+        self.records: list[CycleRecord] = []
+        self.phase = "track"
+        self.phase_time = 0.0
+        self.settled = 0.0
+        self.switches = 0
+        self.ik_calls = 0
+        self.path: np.ndarray | None = None
+        self.path_index = 0
+        self.command: np.ndarray | None = None
+        self.ik_state = None
+        self.grip_state = None
+        self.last_solution: np.ndarray | None = None
+        self.last_errors: np.ndarray | None = None
+        self.selector = HysteresisSelector(self.delta_w if math.isfinite(self.delta_w) else 0.0)
+        self._track_history: list[tuple[float, np.ndarray]] = []
+        self._time = 0.0
+        if obs is None:
+            return
+        if info is None or "object_scan" not in info or info["object_scan"] is None:
+            raise InvalidArgumentError(
+                "reset needs the env's reset info with 'object_scan' (make the env with "
+                "scan_on_reset=True)"
+            )
+        scan = info["object_scan"]
+        features = scan_features(scan)
+        tracked = np.asarray(obs["desired_goal"], dtype=float)
+        self.hypotheses = self.generator.generate(features, self.n_hypotheses).with_reference(
+            tracked
+        )
+        self.checker = self.env.collision_checker(scan.points)
+        self.de = DifferentialEvolutionIK(self.kinematics, self.checker, self.ik_settings,
+                                          seed=self.seed)  # fmt: skip
+        self.jacobian = (
+            JacobianIK(self.kinematics, self.checker, a=self.a) if self.ik_method == "jacobian"
+            else None
+        )  # fmt: skip
+        self.local = LocalPlanner(self.checker, self.max_step, margin=0.0)
+        self.prm = PRMPlanner(self.checker, self.kinematics.joint_limits,
+                              self.global_planning_time, margin=0.0)  # fmt: skip
+        self.command = np.clip(obs["observation"][OBS_SLICES["joint_angles"]], self.low, self.high)
+
+    # ------------------------------------------------------------------ Algorithm 1
+    def act(self, obs: dict, info: dict | None = None) -> np.ndarray:
+        """The action ``(9,)`` for this cycle (the observation is all it uses; ``info`` is
+        accepted for the benchmark runner's interface and ignored)."""
+        if self.hypotheses is None or self.command is None:
+            raise InvalidArgumentError("call reset(obs, info) with the env's reset output first")
+        start = time.perf_counter()
+        observation = obs["observation"]
+        age = float(observation[OBS_SLICES["tracked_pose_age"]][0])
+        tracked = np.asarray(obs["desired_goal"], dtype=float)
+        object_pose = self._object_estimate(tracked, age)
+        tool = np.asarray(obs["achieved_goal"], dtype=float)
+        opening = float(observation[OBS_SLICES["gripper_opening"]][0])
+        self._time += self.dt
+        self.phase_time += self.dt
+        record = CycleRecord(time=self._time, phase=self.phase, switch=False, changed=False,
+                             ik_seconds=0.0)  # fmt: skip
+        gripper, release = 1.0, -1.0
+        if self.phase == "track":
+            goal = self._track_cycle(object_pose, tool, record)
+        elif self.phase == "approach":
+            goal = self._approach_cycle(object_pose, tool, record)
+        elif self.phase == "close":
+            goal = self._grip_goal(object_pose, 1.0, record)
+            gripper, release = -1.0, 1.0
+            if self.phase_time > 1.5 and opening < 0.004:  # closed on nothing: back to tracking
+                self._enter("track")
+                self.selector.reset()
+            elif self.phase_time > 0.6 and opening > 0.004:
+                self._enter("hold")
+        else:  # hold: keep the arm still with the object in the closed gripper
+            goal = self.command.copy()
+            gripper, release = -1.0, 1.0
+            record.update(planner="hold")
+        step = np.clip((goal - self.command) / self.max_step, -1.0, 1.0)
+        self.command = np.clip(self.command + step * self.max_step, self.low, self.high)
+        record["cycle_seconds"] = time.perf_counter() - start
+        record["ik_calls"] = self.ik_calls
+        self.records.append(record)
+        return np.concatenate([step, [gripper, release]]).astype(np.float32)
+
+    def _object_estimate(self, tracked: np.ndarray, age: float) -> np.ndarray:
+        """The tracked pose, or (``extrapolate``) its constant-velocity prediction for now +
+        ``lead`` from the last two tracker updates (capture times ``now - age``)."""
+        capture = self._time - age
+        history = self._track_history
+        if not history or not np.array_equal(history[-1][1], tracked):
+            history.append((capture, tracked.copy()))
+            del history[:-2]
+        if not self.extrapolate or len(history) < 2:
+            return tracked
+        (t0, p0), (t1, p1) = history
+        if t1 - t0 < 1e-6:
+            return tracked
+        change = geometry.pose_change(p0, p1)
+        scale = (self._time + self.lead - t1) / (t1 - t0)
+        scale = min(scale, 3.0)  # never extrapolate further than three tracker periods
+        rotvec = geometry.as_rotation(change[:4]).as_rotvec()[0] * scale
+        ahead = np.concatenate([Rotation.from_rotvec(rotvec).as_quat(scalar_first=True),
+                                change[4:] * scale])  # fmt: skip
+        return geometry.compose(p1, ahead)
+
+    def _solve(self, targets, openings, arm_only, object_pose, warm, seeds=None):
+        self.ik_calls += 1
+        if self.jacobian is not None:
+            result = self.jacobian.solve(targets, self.command, object_pose, openings)
+            penalty = np.where(result.collides, self.collision_penalty, 0.0)
+            return result, result.error + penalty
+        result = self.de.solve(targets, self.command, object_pose, openings, arm_only,
+                               warm=warm, seeds=seeds)  # fmt: skip
+        return result, result.error + np.where(result.collides, self.collision_penalty, 0.0)
+
+    def _track_cycle(self, object_pose: np.ndarray, tool: np.ndarray, record: dict) -> np.ndarray:
+        hyp = self.hypotheses
+        n, m = hyp.local.shape[:2]
+        world = hyp.world(object_pose)  # eqs. (4)-(6): (N, m, 7)
+        arm_only = np.zeros((n, m), dtype=bool)
+        arm_only[:, -1] = True
+        t0 = time.perf_counter()
+        seeds = None
+        if self.last_solution is not None:  # each waypoint also tries its previous solution
+            seeds = self.last_solution.reshape(n * m, 1, 7)
+        result, eps = self._solve(
+            world.reshape(-1, 7), hyp.openings.reshape(-1), arm_only.reshape(-1), object_pose,
+            self.ik_state, seeds,
+        )  # fmt: skip
+        record["ik_seconds"] = time.perf_counter() - t0
+        self.ik_state = result.state
+        solutions = result.q.reshape(n, m, 7)
+        self.last_solution = solutions
+        errors = eps.reshape(n, m).mean(axis=1)  # eq. (9)
+        self.last_errors = errors
+        if math.isfinite(self.delta_w) or self.selector.current is None:
+            r, changed = self.selector.select(errors)  # eq. (10)
+        else:
+            r, changed = self.selector.current, False
+        goal = solutions[r, 0]  # c_1r
+        record.update(current=r, next_best=self.selector.next_best(errors),
+                      error=float(errors[r]), best_error=float(errors.min()), changed=changed,
+                      task_error=float(result.error.reshape(n, m)[r, 0]))  # fmt: skip
+        opening = float(hyp.openings[r, 0])
+        person = True
+        if self.path is not None and not changed:
+            planner = "path"
+            self.path[-1] = goal  # the object moved: re-target the path's end
+            nxt = self._follow_path()
+        elif use_global_planner(self.command, goal, self.delta_c):  # eq. (11)
+            planner = "global"
+            plan = self.prm.plan(self.command, goal, object_pose, opening, person)
+            record["switch"] = True
+            self.switches += 1
+            if plan.path is not None:
+                self.path = densify(plan.path, 0.05)
+                self.path_index = 0
+                nxt = self._follow_path()
+            else:  # no collision-free path yet: a local step, replan next cycle
+                self.path = None
+                nxt, _ = self.local.step(self.command, goal, object_pose, opening, person)
+            record["plan_method"] = plan.method
+        else:
+            planner = "local"
+            self.path = None
+            nxt, _ = self.local.step(self.command, goal, object_pose, opening, person)
+        record["planner"] = planner
+        # permission to grasp: the tool has stayed at the approach waypoint
+        approach = world[r, 0]
+        within = (
+            geometry.position_error(tool, approach) < self.grasp_tolerance[0]
+            and geometry.rotation_error(tool, approach) < self.grasp_tolerance[1]
+            and not result.collides.reshape(n, m)[r].any()
+        )
+        self.settled = self.settled + self.dt if within else 0.0
+        if self.permit_grasp and self.settled >= self.settle_time and self.path is None:
+            self._enter("approach")
+            self.grip_state = None
+            self._grip_q = solutions[r]
+        return nxt
+
+    def _follow_path(self) -> np.ndarray:
+        """Advance along the global path by at most the joint speed limits."""
+        path = self.path
+        q = self.command.copy()
+        budget = 1.0  # fraction of this cycle's joint-speed budget still unused
+        while self.path_index < len(path) and budget > 1e-6:
+            target = path[self.path_index]
+            need = np.max(np.abs(target - q) / self.max_step)
+            if need <= budget:
+                q = target.copy()
+                budget -= need
+                self.path_index += 1
+            else:
+                q = q + (target - q) * (budget / need)
+                budget = 0.0
+        if self.path_index >= len(path):
+            self.path = None
+        return q
+
+    def _grip_goal(self, object_pose: np.ndarray, fraction: float, record: dict) -> np.ndarray:
+        """Joint goal for the current trajectory at ``fraction`` of the way from the approach
+        (0) to the grip waypoint (1), relative to the moving object."""
+        hyp = self.hypotheses
+        r = self.selector.current
+        grip_local = hyp.local[r, -1]
+        distance = geometry.position_error(hyp.local[r, 0], grip_local)
+        target_local = backed_off(grip_local, distance * (1.0 - fraction))
+        target = geometry.compose(object_pose, target_local)
+        t0 = time.perf_counter()
+        seeds = self._grip_q[None, :, :] if self._grip_q is not None else None
+        result, eps = self._solve(
+            target[None], np.array([hyp.openings[r, 0]]), np.array([True]), object_pose,
+            self.grip_state, seeds,
+        )  # fmt: skip
+        record["ik_seconds"] = time.perf_counter() - t0
+        self.grip_state = result.state
+        record.update(current=r, planner="grasp", error=float(eps[0]),
+                      task_error=float(result.error[0]))  # fmt: skip
+        return result.q[0]
+
+    def _approach_cycle(self, object_pose, tool, record) -> np.ndarray:
+        fraction = float(min_jerk(np.array(min(self.phase_time / self.approach_time, 1.0))))
+        goal = self._grip_goal(object_pose, fraction, record)
+        if self.phase_time >= self.approach_time + 0.2:
+            self._enter("close")
+        return goal
+
+    def _enter(self, phase: str) -> None:
+        self.phase = phase
+        self.phase_time = 0.0
+        self.settled = 0.0
+        if phase == "track":
+            self.ik_state = None
+
+    # ------------------------------------------------------------------ reporting
+    def summary(self) -> dict[str, Any]:
+        """Switches (global plans, eq. 11), trajectory changes (eq. 10), mean task-space error
+        of the followed trajectory while tracking, IK calls, cycle time statistics (s)."""
+        track = [r for r in self.records if r["phase"] == "track" and "error" in r]
+        cycle = np.array([r["cycle_seconds"] for r in self.records]) if self.records else None
+        return {
+            "switches": self.switches,
+            "changes": self.selector.changes,
+            "task_error": float(np.mean([r["error"] for r in track])) if track else None,
+            "ik_calls": self.ik_calls,
+            "cycles": len(self.records),
+            "cycle_ms_median": None if cycle is None else 1e3 * float(np.median(cycle)),
+            "cycle_ms_mean": None if cycle is None else 1e3 * float(np.mean(cycle)),
+        }
+
+    def markers(self) -> list[tuple[np.ndarray, str]]:
+        """Fig. 6's frames: ``(grip pose (7,) world, role)`` per trajectory, role ``current``
+        (drawn red), ``next`` (blue) or ``other`` (grey), at the last object estimate."""
+        if self.hypotheses is None or not self._track_history:
+            return []
+        pose = self._track_history[-1][1]
+        world = self.hypotheses.world(pose)[:, -1]
+        r = self.selector.current
+        nxt = self.selector.next_best(self.last_errors) if self.last_errors is not None else None
+        roles = [
+            "current" if j == r else "next" if j == nxt else "other" for j in range(len(world))
+        ]
+        return list(zip(world, roles, strict=True))
+
+
+def _base_env(env_or_spec) -> HandoverEnv:
+    if isinstance(env_or_spec, gym.Env):
+        base = env_or_spec.unwrapped
+    elif isinstance(env_or_spec, gym.envs.registration.EnvSpec):
+        base = gym.make(env_or_spec).unwrapped
+    elif isinstance(env_or_spec, dict):
+        base = gym.make("kopt_gym/Handover-v0", **env_or_spec).unwrapped
+    else:
+        raise InvalidArgumentError(
+            "env_or_spec must be a Handover-v0 env, its EnvSpec or its keyword arguments (dict)"
+        )
+    if not isinstance(base, HandoverEnv):
+        raise InvalidArgumentError("GraspPlannerPolicy needs a kopt_gym/Handover-v0 env")
+    return base

@@ -1,0 +1,193 @@
+"""The grasp planner's experiments on Handover-v0 (the paper's Tables 1-3, Akinola et al.'s
+success vs speed, baselines, IK comparison, cycle rate). ``scripts/bench_handover.py`` is the CLI.
+
+Every experiment is a list of *jobs* (one policy variant on one object and motion, a few seeded
+episodes) run in worker processes; each finished job is cached as one JSON file (atomic), so an
+interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import hashlib
+import json
+import math
+import multiprocessing
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from kopt_gym.envs.handover.env import OUTCOMES
+from kopt_gym.io import atomic_path, to_jsonable
+
+__all__ = ["VARIANTS", "Job", "run_job", "run_jobs", "ik_comparison"]
+
+# Policy variants: keyword arguments of GraspPlannerPolicy ("scripted": the reference policy).
+VARIANTS: dict[str, dict[str, Any]] = {
+    "planner": {},
+    "paper_de": {"extrapolate": False},  # the paper's DE IK on the raw tracked pose
+    "fixed_grasp": {"delta_w": math.inf},
+    "always_switch": {"delta_w": 0.0},
+    "jacobian_ik": {"ik": "jacobian"},
+    "scripted": {},
+}
+
+Job = tuple  # (variant, object, motion, env_kwargs, policy_kwargs, seeds, seconds, tag)
+
+
+def _policy(variant: str, env, policy_kwargs: dict):
+    if variant == "scripted":
+        from baselines.scripted_handover import ScriptedHandoverPolicy
+
+        return ScriptedHandoverPolicy(env)
+    from baselines.grasp_planner.policy import GraspPlannerPolicy
+
+    return GraspPlannerPolicy(env, **{**VARIANTS[variant], **policy_kwargs})
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Run one job's episodes; per episode the outcome, time to the release (s), and for the
+    planner its summary and a trace (time, error, switch) of the followed trajectory."""
+    variant, obj, motion, env_kwargs, policy_kwargs, seeds, seconds, _ = job
+    env = gym.make("kopt_gym/Handover-v0", object=obj, motion=motion,
+                   episode_seconds=seconds, **env_kwargs)  # fmt: skip
+    policy = _policy(variant, env, policy_kwargs)
+    episodes = []
+    for seed in seeds:
+        obs, info = env.reset(seed=seed)
+        policy.reset(obs, info)
+        env_time = policy_time = 0.0
+        release = None
+        steps = 0
+        while True:
+            t0 = time.perf_counter()
+            action = policy.act(obs, info)
+            t1 = time.perf_counter()
+            obs, _, terminated, truncated, info = env.step(action)
+            env_time += time.perf_counter() - t1
+            policy_time += t1 - t0
+            steps += 1
+            if release is None and info["released"]:
+                release = info["time"]
+            if terminated or truncated:
+                break
+        episode = {"seed": seed, "outcome": info["outcome"], "release_time": release,
+                   "steps": steps, "env_ms": 1e3 * env_time / steps,
+                   "policy_ms": 1e3 * policy_time / steps}  # fmt: skip
+        if hasattr(policy, "summary"):
+            episode["summary"] = policy.summary()
+            episode["trace"] = [
+                [round(r["time"], 3), round(r.get("error", float("nan")), 4), int(r["switch"])]
+                for r in policy.records
+            ]
+        episodes.append(episode)
+    env.close()
+    return {"job": list(job), "episodes": episodes}
+
+
+def _key(job: Job) -> str:
+    return hashlib.sha1(json.dumps(to_jsonable(job), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def run_jobs(
+    jobs: Sequence[Job],
+    cache_dir: Path | None,
+    workers: int = 2,
+    progress: Callable[[dict], None] | None = None,
+) -> list[dict]:
+    """Results in the order of ``jobs``, from the cache where present."""
+    results: dict[int, dict] = {}
+    todo = []
+    for i, job in enumerate(jobs):
+        path = (
+            None if cache_dir is None else Path(cache_dir) / f"{job[0]}_{job[1]}_{_key(job)}.json"
+        )
+        if path is not None and path.is_file():
+            results[i] = json.loads(path.read_text())
+            if progress:
+                progress(results[i])
+        else:
+            todo.append((i, job, path))
+
+    def done(i, path, result):
+        results[i] = result
+        if path is not None:
+            with atomic_path(path, suffix=".json") as tmp:
+                tmp.write_text(json.dumps(to_jsonable(result)))
+        if progress:
+            progress(result)
+
+    if workers <= 1 or len(todo) <= 1:
+        for i, job, path in todo:
+            done(i, path, run_job(job))
+    else:
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+            futures = {pool.submit(run_job, job): (i, path) for i, job, path in todo}
+            for future in concurrent.futures.as_completed(futures):
+                i, path = futures[future]
+                done(i, path, future.result())
+    return [results[i] for i in range(len(jobs))]
+
+
+def outcome_counts(episodes: Sequence[dict]) -> dict[str, int]:
+    return {o: sum(e["outcome"] == o for e in episodes) for o in OUTCOMES}
+
+
+def ik_comparison(object_name: str = "big_can", n_hypotheses: int = 20, cycles: int = 10,
+                  seed: int = 0) -> dict[str, Any]:  # fmt: skip
+    """DE IK (anytime, ``cycles`` warm-started calls) against mink's Jacobian IK on the
+    approach and grip waypoints of the first ``n_hypotheses`` grasps of an object at its reset
+    pose: milliseconds per cycle (both), median position / rotation error, colliding fraction,
+    and the env's step time in the same process (the reference)."""
+    from baselines.grasp_planner.contact_model import default_generator, scan_features
+    from baselines.grasp_planner.ik import DifferentialEvolutionIK, IKSettings, JacobianIK
+    from kopt_gym import geometry
+
+    env = gym.make("kopt_gym/Handover-v0", object=object_name, motion="track_rotate")
+    obs, info = env.reset(seed=seed)
+    base = env.unwrapped
+    kin, checker = base.arm_kinematics(), base.collision_checker()
+    hyp = default_generator().generate(scan_features(info["object_scan"]), n_hypotheses)
+    targets = hyp.with_reference(obs["desired_goal"]).world(info["object_pose"]).reshape(-1, 7)
+    openings = hyp.openings.reshape(-1)
+    arm_only = np.zeros(hyp.local.shape[:2], bool)
+    arm_only[:, -1] = True
+    current = obs["observation"][:7].astype(float)
+    out: dict[str, Any] = {}
+    for name, settings in (("de_paper", IKSettings(population=8, max_generations=2)),
+                           ("de_polish", IKSettings(population=8, max_generations=2,
+                                                    polish_steps=1))):  # fmt: skip
+        ik = DifferentialEvolutionIK(kin, checker, settings, seed=seed)
+        result, times = None, []
+        for _ in range(cycles):
+            result = ik.solve(targets, current, info["object_pose"], openings, arm_only.ravel(),
+                              warm=None if result is None else result.state)  # fmt: skip
+            times.append(result.seconds)
+        out[name] = _ik_stats(result, targets, times, geometry)
+    jac = JacobianIK(kin, checker)
+    result = jac.solve(targets, current, info["object_pose"], openings)
+    out["jacobian_mink"] = _ik_stats(result, targets, [result.seconds], geometry)
+    t0 = time.perf_counter()
+    for _ in range(60):
+        env.step(np.zeros(9, np.float32))
+    out["env_step_ms"] = 1e3 * (time.perf_counter() - t0) / 60
+    out["targets"] = len(targets)
+    env.close()
+    return out
+
+
+def _ik_stats(result, targets, times, geometry) -> dict[str, float]:
+    pos = geometry.position_error(result.tool, targets)
+    rot = np.degrees(geometry.rotation_error(result.tool, targets))
+    return {
+        "ms_per_cycle": 1e3 * float(np.median(times)),
+        "position_cm_median": 100 * float(np.median(pos)),
+        "rotation_deg_median": float(np.median(rot)),
+        "task_error_median": float(np.median(result.error)),
+        "colliding": float(np.mean(result.collides)),
+    }

@@ -1,0 +1,250 @@
+"""The moving-object grasp planner on Handover-v0: the paper's Tables 1-3, success vs speed
+(Akinola et al.), baselines, DE vs Jacobian IK and the planning cycle rate.
+
+- Table 1: ``--episodes`` trials per test object on ``random`` motion (nominal speed of
+  ``baselines.handover_benchmark.MOTION_SETTINGS``): switches (global plans, eq. 11) in the first
+  three trials, success rate, failure categories; the baselines (scripted reference policy with
+  the true pose, fixed grasp = never switch, always switch = delta_w 0, Jacobian IK, the paper's
+  DE IK without extrapolating the tracked pose) on ``--baseline-episodes`` trials per object.
+- Table 2: N = 10 / 20 / 30 on the semi-controlled tracks (``track_translate`` +
+  ``track_rotate``, tracking only for ``--track-seconds``) of big can, dishwash, lego toy:
+  switches and average task-space error (eq. 9 of the followed trajectory).
+- Table 3: delta_c = 0.2 / 0.4 / 0.6 / 0.8 at N = 20, same tracks.
+- Speed: success and time to the release against object speed for linear, sinusoid, circular.
+- IK: DE (paper / with Gauss-Newton polish) vs mink Jacobian IK on the first 20 grasps.
+- Cycle rate: the planner's median cycle (N = 20) against the env step, same processes.
+
+Prints markdown, writes ``--json`` (layout of issue 10) and figures (task error vs time with
+switches; success vs speed) next to it. Jobs run in ``--workers`` processes and are cached
+under ``--out`` (resume).
+
+Examples:
+    python scripts/bench_handover.py --quick --seed 0 --json runs/bench_handover_quick.json
+    python scripts/bench_handover.py --seed 0 --json runs/bench_handover.json
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # small GEMMs; one process per core
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+from tqdm.auto import tqdm  # noqa: E402
+
+from baselines.handover_benchmark import MOTION_SETTINGS  # noqa: E402
+from baselines.planner_benchmark import ik_comparison, outcome_counts, run_jobs  # noqa: E402
+from kopt_gym.envs.handover import TEST_OBJECTS  # noqa: E402
+from kopt_gym.io import atomic_path, to_jsonable  # noqa: E402
+
+TRACK_OBJECTS = ("big_can", "dishwash", "lego_toy")
+TRACKS = ("track_translate", "track_rotate")
+BASELINES = ("scripted", "fixed_grasp", "always_switch", "jacobian_ik", "paper_de")
+
+
+def _track_stats(results: list[dict]) -> dict:
+    switches = sum(e["summary"]["switches"] for r in results for e in r["episodes"])
+    errors = [e["summary"]["task_error"] for r in results for e in r["episodes"]
+              if e["summary"]["task_error"] is not None]  # fmt: skip
+    return {"switches": int(switches), "task_error": float(np.mean(errors)) if errors else None}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawTextHelpFormatter)  # fmt: skip
+    parser.add_argument("--seed", type=int, default=0, help="episode seeds are 1000 * seed + i")
+    parser.add_argument("--quick", action="store_true", help="fewer trials, shorter tracks")
+    parser.add_argument("--episodes", type=int, default=None, help="Table 1 trials per object")
+    parser.add_argument("--baseline-episodes", type=int, default=None)
+    parser.add_argument("--track-seconds", type=float, default=None)
+    parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    parser.add_argument("--out", type=Path, default=Path("runs/bench_handover"))
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    quick = args.quick
+    episodes = args.episodes or (1 if quick else 10)
+    base_episodes = args.baseline_episodes or (1 if quick else 3)
+    track_seconds = args.track_seconds or (4.0 if quick else 20.0)
+    seeds = [1000 * args.seed + i for i in range(episodes)]
+    speeds = (0.05, 0.1) if quick else (0.05, 0.1, 0.2)
+    speed_objects = ("big_can",) if quick else TRACK_OBJECTS
+    random_kwargs = dict(MOTION_SETTINGS["random"])
+    jobs = []
+    baseline_objects = TRACK_OBJECTS if quick else TEST_OBJECTS
+    tracks = TRACKS[:1] if quick else TRACKS
+    for obj in TEST_OBJECTS:
+        jobs.append(("planner", obj, "random", random_kwargs, {}, seeds, 30.0, "table1"))
+        if obj not in baseline_objects:
+            continue
+        for variant in BASELINES:
+            jobs.append((variant, obj, "random", random_kwargs, {}, seeds[:base_episodes], 30.0,
+                         "baseline"))  # fmt: skip
+    for obj in TRACK_OBJECTS:
+        for track in tracks:
+            for n in (10, 20, 30):
+                jobs.append(("planner", obj, track, {}, {"n_hypotheses": n, "permit_grasp": False},
+                             seeds[:1], track_seconds, f"table2:{n}"))  # fmt: skip
+            for delta in (0.2, 0.4, 0.6, 0.8):
+                if delta == 0.2:
+                    continue  # the same run as Table 2's N = 20
+                jobs.append(("planner", obj, track, {}, {"delta_c": delta, "permit_grasp": False},
+                             seeds[:1], track_seconds, f"table3:{delta}"))  # fmt: skip
+    for motion in ("linear", "sinusoid", "circular"):
+        for speed in speeds:
+            for obj in speed_objects:
+                jobs.append(("planner", obj, motion, {"speed": speed}, {},
+                             seeds[: 1 if quick else 3], 30.0, f"speed:{speed}"))  # fmt: skip
+    bar = tqdm(total=len(jobs), desc="handover jobs")
+    results = run_jobs(jobs, args.out / f"seed{args.seed}", args.workers,
+                       progress=lambda _: bar.update())  # fmt: skip
+    bar.close()
+    by_tag: dict = {}
+    for job, result in zip(jobs, results, strict=True):
+        by_tag.setdefault(job[7], []).append((job, result))
+
+    table1 = {}
+    lines = ["## Table 1: random motion, success and switches",
+             "", "| object | switches T-1 / T-2 / T-3 | success % | failures |",
+             "|---|---|---|---|"]  # fmt: skip
+    for job, result in by_tag["table1"]:
+        eps = result["episodes"]
+        counts = outcome_counts(eps)
+        sw = [e["summary"]["switches"] for e in eps[:3]]
+        rate = counts["success"] / len(eps)
+        fails = {o: c for o, c in counts.items() if o != "success" and c}
+        table1[job[1]] = {"success_rate": rate, "switches": sw, "failures": fails}
+        lines.append(
+            f"| {job[1]} | {' / '.join(map(str, sw))} | {100 * rate:.0f} | {fails or '-'} |"
+        )
+    total = sum(v["success_rate"] * episodes for v in table1.values()) / (episodes * len(table1))
+    lines.append(f"| **all** | | **{100 * total:.1f}** | |")
+
+    baselines = {}
+    lines += ["", "## Baselines (random motion, same objects and seeds)", "",
+              "| policy | success % | episodes | failures |", "|---|---|---|---|"]  # fmt: skip
+    groups: dict = {}
+    for job, result in by_tag["baseline"]:
+        groups.setdefault(job[0], []).extend(result["episodes"])
+    planner_same = [
+        e
+        for job, r in by_tag["table1"]
+        if job[1] in baseline_objects
+        for e in r["episodes"][:base_episodes]
+    ]
+    groups = {"planner (same trials)": planner_same, **groups}
+    for name, eps in groups.items():
+        counts = outcome_counts(eps)
+        rate = counts["success"] / len(eps)
+        fails = {o: c for o, c in counts.items() if o != "success" and c}
+        baselines[name] = {"success_rate": rate, "episodes": len(eps), "failures": fails}
+        lines.append(f"| {name} | {100 * rate:.0f} | {len(eps)} | {fails or '-'} |")
+
+    table2: dict = {o: {} for o in TRACK_OBJECTS}
+    table3: dict = {o: {} for o in TRACK_OBJECTS}
+    for tag, items in by_tag.items():
+        if not tag.startswith(("table2", "table3")):
+            continue
+        for obj in TRACK_OBJECTS:
+            mine = [r for job, r in items if job[1] == obj]
+            stats = _track_stats(mine)
+            value = tag.split(":")[1]
+            (table2 if tag.startswith("table2") else table3)[obj][value] = stats
+    for obj in TRACK_OBJECTS:
+        table3[obj]["0.2"] = table2[obj]["20"]
+        table3[obj] = {k: table3[obj][k] for k in ("0.2", "0.4", "0.6", "0.8")}
+    for title, table, label in (("Table 2: hypotheses N (tracks)", table2, "N"),
+                                ("Table 3: switching threshold delta_c, N = 20", table3,
+                                 "delta_c")):  # fmt: skip
+        lines += ["", f"## {title}", "", f"| object | {label} | switches | avg task-space error |",
+                  "|---|---|---|---|"]  # fmt: skip
+        for obj, rows in table.items():
+            for value, stats in rows.items():
+                err = "-" if stats["task_error"] is None else f"{stats['task_error']:.3f}"
+                lines.append(f"| {obj} | {value} | {stats['switches']} | {err} |")
+
+    speed: dict = {}
+    lines += ["", "## Success vs object speed (Akinola-style)", "",
+              "| motion | speed m/s | success % | median time to release s |",
+              "|---|---|---|---|"]  # fmt: skip
+    for tag, items in by_tag.items():
+        if not tag.startswith("speed"):
+            continue
+        for job, result in items:
+            cell = speed.setdefault(job[2], {}).setdefault(tag.split(":")[1], [])
+            cell.extend(result["episodes"])
+    for motion, cells in speed.items():
+        for value, eps in list(cells.items()):
+            counts = outcome_counts(eps)
+            times = [e["release_time"] for e in eps if e["outcome"] == "success"]
+            cells[value] = {"success_rate": counts["success"] / len(eps),
+                            "time_s": float(np.median(times)) if times else None}  # fmt: skip
+            t = "-" if not times else f"{np.median(times):.1f}"
+            lines.append(f"| {motion} | {value} | {100 * cells[value]['success_rate']:.0f} | {t} |")
+
+    planner_eps = [e for _, r in by_tag["table1"] for e in r["episodes"]]
+    cycle_ms = float(np.median([e["policy_ms"] for e in planner_eps]))
+    env_ms = float(np.median([e["env_ms"] for e in planner_eps]))
+    cycle_hz = 1e3 / cycle_ms
+    ik = ik_comparison(seed=args.seed)
+    lines += ["", "## Cycle rate (N = 20, Table 1 episodes)", "",
+              f"planner cycle {cycle_ms:.1f} ms = **{cycle_hz:.1f} Hz**; env step {env_ms:.2f} ms "
+              f"in the same processes (cycle / env step = {cycle_ms / env_ms:.1f})", "",
+              "## IK: DE vs Jacobian (mink), approach + grip waypoints of 20 grasps", "",
+              "| IK | ms per cycle | position cm (median) | rotation deg (median) | eq. 8 error "
+              "| colliding |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+    for name in ("de_paper", "de_polish", "jacobian_mink"):
+        s = ik[name]
+        lines.append(f"| {name} | {s['ms_per_cycle']:.1f} | {s['position_cm_median']:.2f} | "
+                     f"{s['rotation_deg_median']:.1f} | {s['task_error_median']:.4f} | "
+                     f"{100 * s['colliding']:.0f} % |")  # fmt: skip
+    text = "\n".join(lines)
+    print(text)
+    out = {"table1": table1, "table2": table2, "table3": table3, "speed": speed,
+           "cycle_hz": cycle_hz, "env_step_ms": env_ms, "cycle_ms": cycle_ms,
+           "baselines": baselines, "ik": ik,
+           "settings": {"seed": args.seed, "quick": quick, "episodes": episodes,
+                        "baseline_episodes": base_episodes, "track_seconds": track_seconds,
+                        "machine": platform.platform(), "load": os.getloadavg()}}  # fmt: skip
+    if args.json is not None:
+        with atomic_path(args.json, suffix=".json") as tmp:
+            tmp.write_text(json.dumps(to_jsonable(out), indent=1))
+        _figures(by_tag, speed, args.json.with_suffix(""))
+    return out
+
+
+def _figures(by_tag: dict, speed: dict, stem: Path) -> None:
+    from kopt_gym.plotting import plt, save_figure
+
+    items = [(job, r) for job, r in by_tag.get("table2:20", [])][:3]
+    if items:
+        fig, axes = plt.subplots(len(items), 1, figsize=(8, 2.4 * len(items)), squeeze=False)
+        for ax, (job, result) in zip(axes[:, 0], items, strict=False):
+            trace = np.array(result["episodes"][0]["trace"], dtype=float)
+            ax.plot(trace[:, 0], trace[:, 1], color="tab:red", lw=1, label="current trajectory")
+            sw = trace[:, 2] > 0
+            ax.plot(trace[sw, 0], trace[sw, 1], "D", color="k", ms=4, label="global switch")
+            ax.set_title(f"{job[1]} {job[2]}", fontsize=9)
+            ax.set_ylabel("eps_r (eq. 9)")
+        axes[-1, 0].set_xlabel("time (s)")
+        axes[0, 0].legend(fontsize=7)
+        save_figure(fig, f"{stem}_task_error.png")
+    if speed:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for motion, cells in speed.items():
+            xs = sorted(cells, key=float)
+            ax.plot([float(x) for x in xs], [100 * cells[x]["success_rate"] for x in xs], "o-",
+                    label=motion)  # fmt: skip
+        ax.set_xlabel("object speed (m/s)")
+        ax.set_ylabel("success %")
+        ax.legend()
+        save_figure(fig, f"{stem}_speed.png")
+
+
+if __name__ == "__main__":
+    main()

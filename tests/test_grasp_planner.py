@@ -1,0 +1,228 @@
+"""The moving-object grasp planner (baselines/grasp_planner): eqs. (8)-(11), the DE IK, the PRM,
+the grasp generator and a short handover."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import kopt_gym  # noqa: F401  (registers the envs)
+from baselines.grasp_planner.contact_model import (
+    PADS,
+    default_generator,
+    scan_features,
+    scripted_demonstrations,
+)
+from baselines.grasp_planner.hypotheses import GraspHypotheses, pose_update
+from baselines.grasp_planner.ik import DifferentialEvolutionIK, IKSettings
+from baselines.grasp_planner.planners import PRMPlanner, densify, segment_free
+from baselines.grasp_planner.selection import HysteresisSelector, use_global_planner
+from baselines.grasp_planner.task_space import task_space_error, trajectory_error
+from kopt_gym import geometry
+from kopt_gym.errors import InvalidArgumentError
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    env = gym.make("kopt_gym/Handover-v0", object="big_can", motion="track_rotate")
+    obs, info = env.reset(seed=0)
+    base = env.unwrapped
+    yield base, obs, info, base.arm_kinematics(), base.collision_checker()
+    env.close()
+
+
+# ---------------------------------------------------------------------- eqs. (8)-(11)
+def test_task_space_error_matches_hand_computed_values():
+    desired = np.array([1.0, 0, 0, 0, 0.5, 0.0, 1.0])
+    # 3 cm off along x, rotated by 60 deg about z: q = [cos 30, 0, 0, sin 30]
+    achieved = np.array([math.cos(math.pi / 6), 0, 0, math.sin(math.pi / 6), 0.53, 0.0, 1.0])
+    # (1 - 0.4) * (0.03 / 0.1)^2 + 0.4 * (1 - cos 30deg) = 0.054 + 0.05359
+    expected = 0.6 * 0.09 + 0.4 * (1 - math.cos(math.pi / 6))
+    assert task_space_error(desired, achieved) == pytest.approx(expected, rel=1e-12)
+    # metres as the unit, a = 1: rotation only; q and -q are the same rotation
+    flipped = achieved.copy()
+    flipped[:4] *= -1
+    assert task_space_error(desired, flipped, a=1.0, length_unit=1.0) == pytest.approx(
+        1 - math.cos(math.pi / 6)
+    )
+    assert task_space_error(desired, desired) == 0.0
+    assert trajectory_error(np.array([[0.2, 0.4], [1.0, 3.0]])) == pytest.approx([0.3, 2.0])
+    with pytest.raises(InvalidArgumentError, match="a must be in"):
+        task_space_error(desired, achieved, a=1.5)
+
+
+def test_hysteresis_does_not_switch_for_a_gain_below_delta_w():
+    selector = HysteresisSelector(delta_w=2.0)
+    assert selector.select(np.array([3.0, 1.0, 2.0])) == (1, False)  # first: the best
+    # trajectory 0 is now 1.9 better than the current one: below delta_w, no switch
+    assert selector.select(np.array([0.5, 2.4, 2.0])) == (1, False)
+    # 2.1 better: switch
+    assert selector.select(np.array([0.3, 2.4, 2.0])) == (0, True)
+    assert selector.changes == 1
+    assert selector.next_best(np.array([0.3, 2.4, 2.0])) == 2
+    always = HysteresisSelector(delta_w=0.0)
+    always.select(np.array([1.0, 2.0]))
+    assert always.select(np.array([1.0, 0.99])) == (1, True)
+    with pytest.raises(InvalidArgumentError, match="delta_w"):
+        HysteresisSelector(delta_w=-1.0)
+
+
+def test_planner_switch_threshold_eq_11():
+    c = np.zeros(7)
+    assert not use_global_planner(c, np.full(7, 0.16), 0.2)  # 7 * 0.0256 = 0.179
+    assert use_global_planner(c, np.full(7, 0.17), 0.2)  # 0.202
+
+
+def test_pose_update_carries_hypotheses_with_the_object():
+    rng = np.random.default_rng(0)
+    reference = geometry.make_pose(Rotation.random(random_state=1).as_quat(scalar_first=True),
+                                   [0.5, 0.0, 1.0])  # fmt: skip
+    current = geometry.make_pose(Rotation.random(random_state=2).as_quat(scalar_first=True),
+                                 [0.6, 0.1, 0.9])  # fmt: skip
+    local = geometry.make_pose(Rotation.random(6, random_state=3).as_quat(scalar_first=True),
+                               rng.normal(0, 0.05, (6, 3))).reshape(3, 2, 7)  # fmt: skip
+    hyp = GraspHypotheses(local, np.full((3, 2), 0.05), np.zeros(3), ("pinch",) * 3, reference)
+    world = hyp.world(current)
+    expected = geometry.compose(current, local)
+    assert np.allclose(geometry.position_error(world, expected), 0, atol=1e-12)
+    assert np.allclose(geometry.rotation_error(world, expected), 0, atol=1e-7)
+    s = pose_update(current, reference)
+    assert np.allclose(geometry.compose(s, reference)[4:], current[4:])
+    assert len(hyp.first(2)) == 2
+
+
+# ---------------------------------------------------------------------- IK
+def test_de_ik_reaches_a_reachable_pose_and_reports_more_error_for_an_unreachable_one(scene):
+    base, obs, info, kinematics, checker = scene
+    current = obs["observation"][:7].astype(float)
+    goal_q = current + np.array([0.3, 0.2, -0.2, 0.3, 0.2, -0.3, 0.4])
+    reachable = kinematics.tool_pose(goal_q[None])[0]
+    unreachable = reachable.copy()
+    unreachable[4:] = [1.6, 0.0, 1.2]  # 1.6 m in front of the base: beyond the Panda's reach
+    ik = DifferentialEvolutionIK(kinematics, checker, IKSettings(polish_steps=1), seed=0)
+    result = None
+    for _ in range(40):  # 40 anytime cycles, each resuming the last
+        result = ik.solve(np.stack([reachable, unreachable]), current, info["object_pose"],
+                          0.068, warm=None if result is None else result.state)  # fmt: skip
+    assert geometry.position_error(result.tool[0], reachable) < 0.01
+    assert geometry.rotation_error(result.tool[0], reachable) < math.radians(5)
+    assert not result.collides[0]
+    assert result.error[1] > 10 * result.error[0] and result.error[1] > 1.0
+
+
+def test_de_ik_is_batched_and_deterministic(scene):
+    base, obs, info, kinematics, checker = scene
+    current = obs["observation"][:7].astype(float)
+    targets = kinematics.tool_pose(current + np.random.default_rng(0).normal(0, 0.3, (6, 7)))
+    a = DifferentialEvolutionIK(kinematics, checker, seed=3).solve(targets, current)
+    b = DifferentialEvolutionIK(kinematics, checker, seed=3).solve(targets, current)
+    assert np.array_equal(a.q, b.q) and a.q.shape == (6, 7) and a.error.shape == (6,)
+    with pytest.raises(InvalidArgumentError, match="targets"):
+        a_ik = DifferentialEvolutionIK(kinematics)
+        a_ik.solve(np.zeros((2, 6)), current)
+
+
+# ---------------------------------------------------------------------- PRM
+def test_prm_path_is_collision_free_at_a_fine_resolution(scene):
+    pytest.importorskip("ompl")
+    base, obs, info, kinematics, checker = scene
+    pose = info["object_pose"]
+    # start on one side of the object, goal on the other: the straight segment hits it
+    rng = np.random.default_rng(0)
+    low, high = kinematics.joint_limits.T
+    free, blocked = None, None
+    samples = rng.uniform(low, high, (3000, 7))
+    ok = ~checker.check(samples, pose).collides(0.01)
+    candidates = samples[ok]
+    for i in range(len(candidates)):
+        for j in range(i + 1, min(i + 40, len(candidates))):
+            if not segment_free(checker, candidates[[i, j]], pose, 0.0, 0.0, 0.02):
+                free, blocked = candidates[i], candidates[j]
+                break
+        if free is not None:
+            break
+    assert free is not None
+    planner = PRMPlanner(checker, kinematics.joint_limits, planning_time=2.0)
+    plan = planner.plan(free, blocked, pose, 0.0)
+    assert plan.method == "prm" and plan.path is not None
+    assert np.allclose(plan.path[0], free) and np.allclose(plan.path[-1], blocked)
+    states = densify(plan.path, 0.005)  # four times finer than the planner's own check
+    assert not checker.check(states, pose).collides(0.0).any()
+
+
+# ---------------------------------------------------------------------- grasp generation
+def test_hypotheses_on_a_test_object_lie_on_its_cloud_with_the_jaws_around_it(scene):
+    base, obs, info, kinematics, checker = scene
+    scan = info["object_scan"]
+    hyp = default_generator().generate(scan_features(scan), 10)
+    assert len(hyp) == 10 and hyp.local.shape == (10, 2, 7)
+    assert np.all(np.diff(hyp.scores) <= 1e-12)  # ranked
+    grip = hyp.local[:, -1]
+    rot = geometry.as_rotation(grip[:, :4]).as_matrix()
+    local = np.einsum("cji,ckj->cki", rot, scan.points[None] - grip[:, None, 4:])
+    for c in range(len(hyp)):
+        half = hyp.openings[c, -1] / 2
+        slab = (
+            (np.abs(local[c, :, 0]) < PADS.half_width)
+            & (local[c, :, 2] > PADS.z_range[0])
+            & (local[c, :, 2] < PADS.z_range[1])
+        )
+        y = local[c, slab, 1]
+        assert slab.sum() >= 4  # the cloud is between the pads ...
+        assert np.abs(y).max() <= half + 1e-9  # ... and within the opening
+        assert y.max() > half - PADS.contact_distance and y.min() < -half + PADS.contact_distance
+        # the grip centre is near the cloud (a few cm at most: a pinch sits at its rim)
+        assert np.min(np.linalg.norm(scan.points - grip[c, 4:], axis=1)) < 0.04
+    assert np.all(hyp.openings[:, 0] >= hyp.openings[:, -1])  # open at the approach
+
+
+def test_demonstrations_only_on_training_objects():
+    assert {d.kind for d in scripted_demonstrations("train_can")} == {"pinch", "power"}
+    with pytest.raises(InvalidArgumentError, match="training objects"):
+        scripted_demonstrations("big_can")
+
+
+# ---------------------------------------------------------------------- the policy
+def test_bad_input_gives_clear_errors():
+    from baselines.grasp_planner.policy import GraspPlannerPolicy
+
+    with pytest.raises(InvalidArgumentError, match="valid objects"):
+        GraspPlannerPolicy({"object": "teapot"})
+    env = gym.make("kopt_gym/Handover-v0", object="can")
+    with pytest.raises(InvalidArgumentError, match="n_hypotheses"):
+        GraspPlannerPolicy(env, n_hypotheses=0)
+    with pytest.raises(InvalidArgumentError, match="delta_c"):
+        GraspPlannerPolicy(env, delta_c=-0.2)
+    with pytest.raises(InvalidArgumentError, match="delta_c"):
+        GraspPlannerPolicy(env, delta_c=20.0)
+    with pytest.raises(InvalidArgumentError, match="delta_w"):
+        GraspPlannerPolicy(env, delta_w=-1.0)
+    with pytest.raises(InvalidArgumentError, match="ik"):
+        GraspPlannerPolicy(env, ik="newton")
+    env.close()
+
+
+@pytest.mark.slow
+def test_a_short_handover_of_a_slowly_moving_can_succeeds():
+    pytest.importorskip("ompl")
+    from baselines.grasp_planner.policy import GraspPlannerPolicy
+
+    env = gym.make("kopt_gym/Handover-v0", object="can", motion="random", speed=0.03)
+    policy = GraspPlannerPolicy(env, n_hypotheses=10)
+    obs, info = env.reset(seed=0)
+    policy.reset(obs, info)
+    while True:
+        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+        if terminated or truncated:
+            break
+    assert info["outcome"] == "success"
+    summary = policy.summary()
+    assert summary["ik_calls"] == summary["cycles"] > 0
+    assert summary["task_error"] is not None and summary["task_error"] >= 0
