@@ -38,14 +38,17 @@ Averaging the change over ``k`` frames divides the jitter's share by ``k``.
 
 Bandwidths are per dimension, ``std_d * n^(-1 / (d + 4))`` (Scott's rule on the joint
 input-output space) times a global scale and, with ``bandwidth="blocks"``, a scale per block.
-Unless given, they are chosen on the training pushes only: ``selection_pushes`` of them are held
-out, the model is fitted on the rest and the held-out pushes are rolled out open loop for
-``selection_horizon`` frames from a few frames before their first finger contact (the approach
-before it is at rest); the mean eq. (10) error against their (training-pose) reference picks the
+Unless given, they are chosen on the training pushes only, by cross-validation over pushes:
+in each of ``selection_folds`` folds, ``selection_pushes`` pushes are held out, the model is
+fitted on the rest and the held-out pushes are rolled out open loop for ``selection_horizon``
+frames from a few frames before their first finger contact (the approach before it is at rest).
+The mean eq. (10) error against their (training-pose) reference over all folds picks the
 velocity window from ``velocity_windows``, the global scale from ``bandwidth_grid``, then block
-scales by coordinate descent (each block multiplied or divided by each factor of
-``block_steps`` in turn, kept only where the error falls by at least 2 %: pushes are chaotic,
-and smaller gains on eight held-out pushes are mostly noise).
+scales in one sweep (each block multiplied or divided by each factor of ``block_steps``, kept
+only where the error falls by at least 2 %). Pushes are chaotic (a polyflap can turn either
+way after a tiny change), so the held-out error is noisy: a single split of eight pushes chose
+settings whose test errors differed threefold between splits, hence two folds, long rollouts,
+few candidates and the 2 % rule.
 Kernel sums are truncated to the ``neighbours`` nearest training inputs (a KD-tree on
 bandwidth-scaled inputs); ``neighbours=None`` is the exact sum.
 
@@ -86,8 +89,9 @@ __all__ = [
 _VERSION = 2
 BLOCKS = ("orientation", "height", "finger", "motion", "finger_motion", "output")
 _FREE_INPUT = ("orientation", "height", "motion")
-_MAX_SELECTION_EVALS = 30  # rollout evaluations at most in one bandwidth selection
+_MAX_SELECTION_EVALS = 24  # rollout evaluations at most in one bandwidth selection
 _SELECTION_LEAD = 5  # held-out rollouts start this many frames before the first contact
+_MAX_WINDOW = 8  # frames of history a selection segment starts with (the longest window)
 _MIN_GAIN = 0.02  # a block scale is changed only if the held-out error falls by 2 % or more
 _COLLISION_INPUT = ("orientation", "height", "finger", "motion", "finger_motion")
 
@@ -129,8 +133,10 @@ class KDEConfig:
             ``starts`` most heavily weighted neighbours, the best mode kept.
         contact_margin: finger within this of the surface: collision model, m.
         surface_spacing: collision checker point spacing, m.
-        selection_horizon: frames of the held-out rollouts that choose the bandwidths.
-        selection_pushes: training pushes held out for that (at most a fifth of them).
+        selection_horizon: frames of each held-out rollout segment that choose the bandwidths.
+        selection_segments: consecutive segments per held-out push, from its first contact.
+        selection_pushes: training pushes held out per fold.
+        selection_folds: folds; each fold's pushes are held out in turn (at most half of all).
         seed: held-out split, PSO and optimiser seeds.
     """
 
@@ -138,13 +144,13 @@ class KDEConfig:
     frame: str = "heading"
     change: str = "rotvec"
     velocity_window: int = 4
-    velocity_windows: tuple[int, ...] | None = (1, 2, 4, 8)
+    velocity_windows: tuple[int, ...] | None = (1, 2, 4)
     labels: str = "cleaned"
     argmax: str = "mean_shift"
     bandwidth: str = "blocks"
     bandwidth_scale: float | None = None
     block_scales: tuple[tuple[str, float], ...] | None = None
-    bandwidth_grid: tuple[float, ...] = (0.35, 0.5, 0.7, 1.0, 1.4)
+    bandwidth_grid: tuple[float, ...] = (0.5, 0.7, 1.0, 1.4)
     block_steps: tuple[float, ...] = (2.0,)
     neighbours: int | None = 64
     pose_source: str = "tracked"
@@ -154,8 +160,10 @@ class KDEConfig:
     mean_shift_iterations: int = 20
     contact_margin: float = 0.003
     surface_spacing: float = 0.005
-    selection_horizon: int = 180
+    selection_horizon: int = 240
+    selection_segments: int = 1
     selection_pushes: int = 8
+    selection_folds: int = 2
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -202,21 +210,33 @@ class KDEConfig:
                 )
         if self.bandwidth == "fixed" and self.bandwidth_scale is None:
             raise InvalidArgumentError('bandwidth="fixed" needs bandwidth_scale')
-        if min(self.mean_shift_starts, self.mean_shift_iterations, self.selection_horizon,
-               self.selection_pushes) < 1:  # fmt: skip
+        if (
+            min(
+                self.mean_shift_starts,
+                self.mean_shift_iterations,
+                self.selection_segments,
+                self.selection_pushes,
+                self.selection_folds,
+            )
+            < 1
+            or self.selection_horizon < 3
+        ):
             raise InvalidArgumentError(
-                "mean_shift_starts, mean_shift_iterations, selection_horizon and "
-                "selection_pushes must be >= 1"
+                "mean_shift_starts, mean_shift_iterations, selection_segments, selection_pushes "
+                "and selection_folds must be >= 1, selection_horizon >= 3"
             )
 
     @classmethod
     def paper(cls, **changes: Any) -> KDEConfig:
         """The paper-faithful settings (and kopt-gym 0.1's): quaternion orientation and
         changes, the previous frame's change, labels from the training tracks, PSO, one
-        bandwidth scale chosen from the grid on 8 held-out pushes over 150 frames."""
+        bandwidth scale chosen from the grid on 8 held-out pushes over 150 frames (from a few
+        frames before their first contact)."""
         paper = cls(orientation="quaternion", frame="object", change="quaternion",
                     velocity_window=1, velocity_windows=None, labels="tracked", argmax="pso",
-                    bandwidth="global", selection_horizon=150, selection_pushes=8)  # fmt: skip
+                    bandwidth="global", bandwidth_grid=(0.35, 0.5, 0.7, 1.0, 1.4),
+                    selection_horizon=150, selection_segments=1, selection_pushes=8,
+                    selection_folds=1)  # fmt: skip
         return dataclasses.replace(paper, **changes)
 
     def to_dict(self) -> dict[str, Any]:
@@ -656,46 +676,65 @@ class KDEPredictor(MotionPredictor):
                                         block_scales(_COLLISION_INPUT), out_scale)  # fmt: skip
         self.scales = dict(scales)
 
-    def validation_segments(self, trajectories: Sequence[Trajectory],
-                            labels: Sequence[np.ndarray] | None = None):  # fmt: skip
-        """The held-out split of the bandwidth selection and its rollout segments.
+    def validation_folds(self, trajectories: Sequence[Trajectory],
+                         labels: Sequence[np.ndarray] | None = None):  # fmt: skip
+        """The held-out folds of the bandwidth selection and their rollout segments.
 
-        ``selection_pushes`` training pushes (at most a fifth) are held out, drawn with
-        ``seed``; each is cut to ``selection_horizon`` frames starting a few frames before the
-        first frame its ``labels`` poses (default: the training poses) touch the finger, since
-        the approach before it is at rest.
+        ``selection_folds`` disjoint sets of ``selection_pushes`` training pushes (together at
+        most half of them) are held out in turn, drawn with ``seed``. From each held-out push
+        ``selection_segments`` consecutive segments of ``selection_horizon`` frames are cut, the
+        first starting a few frames before the first frame its ``labels`` poses (default: the
+        training poses) touch the finger (the approach before it is at rest).
 
         Returns:
-            ``(held indices, fit indices, reference poses [(H, 7)], finger poses [(H, 7)])``.
+            ``[(fit indices, segments)]`` per fold; a segment is ``(history (H, 7) object poses
+            up to its second frame, finger poses (L, 7), reference poses (L, 7))``.
         """
         cfg = self.config
         order = np.random.default_rng(cfg.seed).permutation(len(trajectories))
-        n_val = min(cfg.selection_pushes, max(1, len(trajectories) // 5))
-        held, fit = order[:n_val], order[n_val:]
-        horizon = cfg.selection_horizon
-        references, fingers = [], []
-        for i in held:
-            poses, finger = self._poses(trajectories[i]), trajectories[i].finger_pose
-            label = poses if labels is None else labels[i]
-            touching = self._touching(label[:-1], finger[:-1, 4:], finger[1:, 4:])
-            first = int(np.argmax(touching)) if touching.any() else 0
-            begin = max(0, min(first - _SELECTION_LEAD, len(poses) - horizon))
-            references.append(poses[begin : begin + horizon])
-            fingers.append(finger[begin : begin + horizon])
-        return held, fit, references, fingers
+        per_fold = min(cfg.selection_pushes, max(1, len(trajectories) // (2 * cfg.selection_folds)))
+        length = cfg.selection_horizon
+        folds = []
+        for fold in range(cfg.selection_folds):
+            held = order[fold * per_fold : (fold + 1) * per_fold]
+            fit = np.setdiff1d(order, held)
+            segments = []
+            for i in held:
+                poses, finger = self._poses(trajectories[i]), trajectories[i].finger_pose
+                label = poses if labels is None else labels[i]
+                touching = self._touching(label[:-1], finger[:-1, 4:], finger[1:, 4:])
+                first = int(np.argmax(touching)) if touching.any() else 0
+                for j in range(cfg.selection_segments):
+                    begin = max(0, first - _SELECTION_LEAD) + j * length
+                    end = min(begin + length, len(poses))
+                    if end - begin < 3:
+                        break
+                    history = poses[max(0, begin - _MAX_WINDOW + 1) : begin + 2]
+                    segments.append((history, finger[begin:end], poses[begin:end]))
+            folds.append((fit, segments))
+        return folds
+
+    def segment_error(self, segments) -> list[float]:
+        """Eq. (10) errors of open-loop predictions of segments of :meth:`validation_folds`."""
+        from kopt_gym.metrics import pose_l1_error
+
+        errors = []
+        for history, finger, reference in segments:
+            self.reset(history, finger[:2])
+            predicted = np.empty_like(reference)
+            predicted[:2] = reference[:2]
+            for t in range(2, len(reference)):
+                predicted[t] = self.predict(finger[t])
+            errors.append(float(pose_l1_error(reference, predicted)))
+        return errors
 
     def _select_bandwidths(self, trajectories: list[Trajectory], labels) -> dict[str, float]:
         """Velocity window and bandwidth scales by open-loop rollouts of held-out training
         pushes (module docstring); sets ``self.features`` to the chosen window."""
-        from kopt_gym.metrics import pose_l1_error
-
         cfg = self.config
-        held, fit, references, fingers = self.validation_segments(trajectories, labels)
-        fit_trajs = [trajectories[i] for i in fit]
-        fit_labels = [labels[i] for i in fit]
-        n_val, horizon = len(held), cfg.selection_horizon
+        folds = self.validation_folds(trajectories, labels)
         tried: dict[str, float] = {}
-        pairs_by_window: dict[int, _Pairs] = {}
+        pairs: dict[tuple[int, int], _Pairs] = {}  # (fold, window) -> training pairs
 
         def error(scales: dict[str, float], window: int) -> float:
             key = f"window={window}," + ",".join(
@@ -705,13 +744,14 @@ class KDEPredictor(MotionPredictor):
                 if len(tried) >= _MAX_SELECTION_EVALS:
                     return np.inf
                 self.features = MotionFeatures(cfg, window)
-                if window not in pairs_by_window:
-                    pairs_by_window[window] = self._pairs(fit_trajs, fit_labels)
-                self._build(pairs_by_window[window], scales)
-                tried[key] = float(np.mean([
-                    pose_l1_error(ref, self.rollout(ref[:2], finger))
-                    for ref, finger in zip(references, fingers, strict=True)
-                ]))  # fmt: skip
+                errors = []
+                for f, (fit, segments) in enumerate(folds):
+                    if (f, window) not in pairs:
+                        pairs[f, window] = self._pairs([trajectories[i] for i in fit],
+                                                       [labels[i] for i in fit])  # fmt: skip
+                    self._build(pairs[f, window], scales)
+                    errors += self.segment_error(segments)
+                tried[key] = float(np.mean(errors))
             return tried[key]
 
         start = {"global": cfg.bandwidth_scale or 1.0}
@@ -724,21 +764,20 @@ class KDEPredictor(MotionPredictor):
             best = {"global": min(cfg.bandwidth_grid, key=lambda s: error({"global": s}, window))}
         best_error = error(best, window)
         if cfg.bandwidth == "blocks":
-            for step in cfg.block_steps:
-                improved = True
-                while improved:
-                    improved = False
-                    for block in BLOCKS:
-                        for factor in (step, 1.0 / step):
-                            trial = {**best, block: best.get(block, 1.0) * factor}
-                            trial_error = error(trial, window)
-                            if trial_error < best_error * (1.0 - _MIN_GAIN):
-                                best, best_error, improved = trial, trial_error, True
-                                break
+            for step in cfg.block_steps:  # one sweep per step size
+                for block in BLOCKS:
+                    for factor in (step, 1.0 / step):
+                        trial = {**best, block: best.get(block, 1.0) * factor}
+                        trial_error = error(trial, window)
+                        if trial_error < best_error * (1.0 - _MIN_GAIN):
+                            best, best_error = trial, trial_error
+                            break
         self.features = MotionFeatures(cfg, window)
         self.selection = {"scales": best, "window": window, "rollout_l1": best_error,
-                          "tried": tried, "held_out_pushes": int(n_val),
-                          "horizon": horizon}  # fmt: skip
+                          "tried": tried, "folds": len(folds),
+                          "held_out_pushes": int(sum(len(trajectories) - len(f) for f, _ in
+                                                     folds)),
+                          "horizon": cfg.selection_horizon}  # fmt: skip
         return best
 
     # -------------------------------------------------------------- prediction

@@ -90,6 +90,7 @@ def _ablation_configs() -> dict[str, KDEConfig]:
     step on the raw tracks, without the optimiser, the same selection budget throughout."""
     ours = KDEConfig()
     step = KDEConfig.paper(selection_horizon=ours.selection_horizon,
+                           selection_segments=ours.selection_segments,
                            selection_pushes=ours.selection_pushes)  # fmt: skip
     out = {"abl_paper": step}
     changes = (
@@ -258,25 +259,24 @@ def choose_optimizer(kde: KDEPredictor, train: list[Trajectory], config: BenchCo
                      checker_seed: int) -> tuple[KinematicConfig, dict[str, float]]:  # fmt: skip
     """``c_quaternion`` from ``config.optimizer_grid`` by the training pushes alone.
 
-    A copy of ``kde`` (its chosen window and bandwidths, no new selection) is fitted on the
-    training pushes minus the ones its bandwidth selection held out; those held-out pushes are
-    rolled out with each candidate optimiser over the same segments as the selection, and the
-    lowest mean eq. (10) error against their tracked poses wins.
+    Per fold of ``kde``'s bandwidth selection, a copy of ``kde`` (its chosen window and
+    bandwidths, no new selection) is fitted on the fold's training pushes; the held-out pushes
+    are rolled out with each candidate optimiser over the same segments as the selection, and
+    the lowest mean eq. (10) error against their tracked poses wins.
     """
     cfg = kde.config
-    held, fit, references, fingers = kde.validation_segments(train)
-    rest = [train[i] for i in fit]
-    validation = KDEPredictor(kde.object_name, _fixed(kde)).fit(rest)
+    folds = kde.validation_folds(train)
+    validations = [KDEPredictor(kde.object_name, _fixed(kde)).fit([train[i] for i in fit])
+                   for fit, _ in folds]  # fmt: skip
     errors: dict[str, float] = {}
     for c_quaternion in config.optimizer_grid:
         opt_config = KinematicConfig(c_quaternion=c_quaternion)
-        optimizer = KinematicOptimizer(make_push_checker(kde.object_name, seed=checker_seed),
-                                       opt_config, rng=cfg.seed)  # fmt: skip
-        predictor = validation.with_optimizer(optimizer)
-        errors[str(c_quaternion)] = float(np.mean([
-            metrics.pose_l1_error(ref, predictor.rollout(ref[:2], finger))
-            for ref, finger in zip(references, fingers, strict=True)
-        ]))  # fmt: skip
+        per_segment = []
+        for validation, (_, segments) in zip(validations, folds, strict=True):
+            optimizer = KinematicOptimizer(make_push_checker(kde.object_name, seed=checker_seed),
+                                           opt_config, rng=cfg.seed)  # fmt: skip
+            per_segment += validation.with_optimizer(optimizer).segment_error(segments)
+        errors[str(c_quaternion)] = float(np.mean(per_segment))
     best = min(config.optimizer_grid, key=lambda c: errors[str(c)])
     return KinematicConfig(c_quaternion=best), errors
 

@@ -84,7 +84,7 @@ def quick_config(config: BenchConfig) -> BenchConfig:
     return dataclasses.replace(
         config, train=12, test=4, physics_tune_pushes=4, physics_tune_evals=20,
         optimizer_grid=(25.0, 400.0),
-        kde=dataclasses.replace(config.kde, block_steps=(2.0,), velocity_windows=(2, 4), **small),
+        kde=dataclasses.replace(config.kde, velocity_windows=(2, 4), **small),
         kde_paper=dataclasses.replace(config.kde_paper, **small),
     )  # fmt: skip
 
