@@ -2,10 +2,12 @@
 
 from kopt_gym.envs.handover import HANDOVER_OBJECTS, HandoverEnv
 from kopt_gym.envs.push import PUSH_OBJECTS, PushEnv
+from kopt_gym.envs.push_goal import PushGoalEnv
 from kopt_gym.envs.shadow_hand import HAND_OBJECTS, ShadowHandTrackEnv
 
 __all__ = [
     "PushEnv",
+    "PushGoalEnv",
     "PUSH_OBJECTS",
     "ShadowHandTrackEnv",
     "HAND_OBJECTS",

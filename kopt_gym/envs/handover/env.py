@@ -25,7 +25,7 @@ from kopt_gym.envs.handover.scene import (
 )
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.scanner import DepthCamera, DepthScan, DepthScanner, orbit_viewpoints
-from kopt_gym.tracker import SimulatedTracker, TrackerNoise
+from kopt_gym.tracker import SimulatedTracker, TrackerNoise, resolve_tracker_noise
 
 __all__ = ["HandoverEnv", "OUTCOMES", "OBS_SLICES", "MAX_TRACKER_HZ", "CONTROL_MODES"]
 
@@ -136,9 +136,14 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
     - ``speed`` (float, 0.05 m/s) and ``angular_speed`` (float, 0.5 rad/s): the motion's speeds;
       ``motion_params`` (MotionParams or dict): every other setting of the motions.
     - ``tracker_hz`` (float, 7.6): tracker rate, in (0, 30]. ``tracker_latency`` (float or None:
-      one tracker period plus one camera frame, 1/hz + 1/30 s). ``tracker_noise``
-      (TrackerNoise, dict or None: the defaults, camera at the scene's ``track_camera``) and
-      ``tracker_noise_scale`` (1.0; 0 is a perfect tracker).
+      one tracker period plus one camera frame, 1/hz + 1/30 s). ``tracker_noise``: a preset
+      name of :data:`kopt_gym.tracker.PRESETS` (``"none"``, ``"low"``, ``"default"``,
+      ``"high"``, ``"legacy"``), a TrackerNoise, a dict of its fields or None (``"default"``:
+      a few mm of slowly varying bias, larger along the line of sight, about a degree, rare
+      jumps; the paper's tracker is a particle filter on depth clouds about 1 m away). Its
+      depth axis runs from the scene's ``track_camera`` to the workspace centre unless the
+      caller set ``camera_position`` / ``camera_target``. ``tracker_noise_scale`` (1.0)
+      multiplies the error sizes (0 is a perfect tracker).
     - ``control`` (``"delta"`` | ``"absolute"``).
     - ``episode_seconds`` (30.0), ``hold_seconds`` (2.0).
     - ``scan_on_reset`` (True): scan the object at reset (``depth_camera``: a DepthCamera).
@@ -163,7 +168,10 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
     - v0: initial version.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 30}
+    metadata = {
+        "render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"],
+        "render_fps": 30,
+    }
 
     def __init__(
         self,
@@ -174,7 +182,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         motion_params: MotionParams | dict[str, Any] | None = None,
         tracker_hz: float = 7.6,
         tracker_latency: float | None = None,
-        tracker_noise: TrackerNoise | dict[str, Any] | None = None,
+        tracker_noise: TrackerNoise | str | dict[str, Any] | None = None,
         tracker_noise_scale: float = 1.0,
         control: str = "delta",
         episode_seconds: float = 30.0,
@@ -222,7 +230,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         if joint_noise > 0.5:
             raise InvalidArgumentError("joint_noise must be at most 0.5 rad")
         params = _motion_params(motion_params, speed, angular_speed)
-        noise = _tracker_noise(tracker_noise)
+        noise = resolve_tracker_noise(tracker_noise)
         if depth_camera is not None and not isinstance(depth_camera, DepthCamera):
             raise InvalidArgumentError("depth_camera must be a kopt_gym.scanner.DepthCamera")
 
@@ -267,12 +275,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         self.tracker_latency = (
             1.0 / self.tracker_hz + self.dt if tracker_latency is None else float(tracker_latency)
         )
-        track_camera = self.model.camera("track_camera").id
-        self.tracker_noise = dataclasses.replace(
-            noise,
-            camera_position=tuple(self.model.cam_pos[track_camera]),
-            camera_target=tuple((np.asarray(params.workspace_low) + params.workspace_high) / 2),
-        ).scaled(tracker_noise_scale)
+        self.tracker_noise = _at_track_camera(noise, self.model, params).scaled(tracker_noise_scale)
         self.tracker = SimulatedTracker(self.tracker_noise, 1.0 / self.tracker_hz)
         self.depth_camera = depth_camera if depth_camera is not None else DepthCamera()
         self.scanner = DepthScanner(self.model, self.depth_camera, geomgroup=SCANNER_GEOMGROUP)
@@ -677,17 +680,20 @@ def _motion_params(value, speed: float, angular_speed: float) -> MotionParams:
     raise InvalidArgumentError("motion_params must be a MotionParams, a dict or None")
 
 
-def _tracker_noise(value) -> TrackerNoise:
-    if value is None:
-        return TrackerNoise()
-    if isinstance(value, TrackerNoise):
-        return value
-    if isinstance(value, dict):
-        names = [f.name for f in dataclasses.fields(TrackerNoise)]
-        unknown = set(value) - set(names)
-        if unknown:
-            raise InvalidArgumentError(
-                f"unknown tracker_noise keys {sorted(unknown)}; valid keys: {names}"
-            )
-        return TrackerNoise(**value)
-    raise InvalidArgumentError("tracker_noise must be a TrackerNoise, a dict or None")
+def _at_track_camera(noise: TrackerNoise, model: mujoco.MjModel, params: MotionParams):
+    """``noise`` with its camera (which sets the depth axis of the error model) moved to the
+    scene's ``track_camera``, looking at the workspace centre, unless the caller placed it."""
+    default = TrackerNoise()
+    if (noise.camera_position, noise.camera_target) != (
+        default.camera_position,
+        default.camera_target,
+    ):
+        return noise
+    camera = model.camera("track_camera").id
+    return dataclasses.replace(
+        noise,
+        camera_position=tuple(float(x) for x in model.cam_pos[camera]),
+        camera_target=tuple(
+            float(x) for x in (np.add(params.workspace_low, params.workspace_high) / 2)
+        ),
+    )
