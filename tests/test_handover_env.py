@@ -103,6 +103,30 @@ def test_tracker_noise_is_on_by_default_and_only_the_pose_is_tracked():
     assert 0.001 < np.median(errors) < 0.05
 
 
+def test_tracker_presets_set_the_error_size_and_bad_ones_list_the_valid_names():
+    def median_error(**kwargs):
+        env = _make(tracker_hz=30.0, **kwargs)
+        env.reset(seed=0)
+        errors = []
+        for _ in range(60):
+            _, _, _, _, info = env.step(HOLD)
+            errors.append(geometry.position_error(info["tracked_object_pose"], info["object_pose"]))
+        return env, float(np.median(errors))
+
+    low_env, low = median_error(tracker_noise="low")
+    _, high = median_error(tracker_noise="high")
+    assert low < high
+    # the depth axis of the error model runs from the scene's track camera
+    camera = low_env.model.cam_pos[low_env.model.camera("track_camera").id]
+    np.testing.assert_allclose(low_env.tracker_noise.camera_position, camera)
+    _, perfect = median_error(tracker_noise="none")
+    assert perfect < 0.004  # latency only (1/30 s of a slow motion), no tracker error
+    with pytest.raises(InvalidArgumentError, match="valid presets: none, low, default, high"):
+        _make(tracker_noise="awful")
+    with pytest.raises(InvalidArgumentError, match="valid keys"):
+        _make(tracker_noise={"wobble": 1.0})
+
+
 def test_scan_returns_object_points_within_the_depth_noise_none_on_hand_or_table():
     env = _make(object="dishwash")
     _, info = env.reset(seed=2)

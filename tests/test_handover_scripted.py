@@ -43,6 +43,26 @@ def test_scripted_policy_takes_a_slowly_moving_can(control):
 
 
 @pytest.mark.slow
+def test_opening_the_gripper_after_the_release_drops_the_object():
+    env = gym.make("kopt_gym/Handover-v0", object="can", motion="random", speed=0.03)
+    policy = ScriptedHandoverPolicy(env)
+    obs, info = env.reset(seed=0)
+    policy.reset(obs, info)
+    released_at = None
+    while True:
+        action = policy.act(obs, info)
+        if info["released"]:
+            released_at = info["time"] if released_at is None else released_at
+            action[7] = 1.0  # open the gripper: the person has already let go
+        obs, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            break
+    assert released_at is not None
+    assert info["outcome"] == "dropped" and not info["is_success"]
+    assert info["time"] - released_at < 1.0  # long before the 2 s hold would have passed
+
+
+@pytest.mark.slow
 def test_benchmark_cell_counts_outcomes():
     episodes = run_cell("big_can", "track_translate", seeds=[0, 1], env_kwargs={"speed": 0.05})
     summary = summarize_cell(episodes)
