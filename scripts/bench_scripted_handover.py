@@ -1,17 +1,17 @@
 """The scripted handover policy's success rate per object and motion, and Handover-v0's speed.
 
-For every test object (the paper's seven) and every motion of the simulated person, ten seeded
-episodes of ``kopt_gym/Handover-v0`` with
+For every object (the paper's seven test objects and the two training objects) and every motion
+of the simulated person, ten seeded episodes of ``kopt_gym/Handover-v0`` with
 :class:`baselines.scripted_handover.ScriptedHandoverPolicy` (true object pose, top grasp, mink
-IK) at the motion's nominal speed
-(``baselines.handover_benchmark.MOTION_SETTINGS``); success rates with 95 % Wilson intervals,
-failure categories (dropped, collided with the person, collided with the table, timeout), median
-time to the release, the policy's and the env's time per step; then the env's steps/s against raw
-``mj_step`` replaying the same controls (``scripts/bench_env.py``'s measurement). A speed sweep
-(Akinola et al.'s "success vs object speed") runs the paper's Table 2 objects (big can, dishwash,
-lego toy) on the random and constant-speed motions at faster speeds. Prints markdown,
-writes JSON and a heat map. Cells run in parallel and are cached under ``--out``, so an
-interrupted run resumes.
+IK) at the motion's nominal speed (``baselines.handover_benchmark.MOTION_SETTINGS``): success
+rates with 95 % Wilson intervals, failure categories (dropped, collided with the person,
+collided with the table, timeout), median time to the release, the policy's and the env's time
+per step; then the env's steps/s against raw ``mj_step`` replaying the same controls
+(``scripts/bench_env.py``'s measurement). A speed sweep (Akinola et al.'s "success vs object
+speed") runs the paper's Table 2 objects (big can, dishwash, lego toy) on the random and
+constant-speed motions at faster speeds. Prints markdown, writes JSON and a heat map. Cells run
+in parallel and are cached under ``--out``, so an interrupted run resumes (``--fresh`` after a
+code change: the cache is keyed by the settings, not the code).
 
 Examples:
     python scripts/bench_scripted_handover.py --seed 0 --json runs/scripted_handover.json
@@ -40,7 +40,7 @@ from baselines.handover_benchmark import (
     speed_table,
     success_table,
 )
-from kopt_gym.envs.handover import MOTIONS, TEST_OBJECTS
+from kopt_gym.envs.handover import HANDOVER_OBJECTS, MOTIONS
 from kopt_gym.io import atomic_path, to_jsonable
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> dict:
     )
     parser.add_argument("--seed", type=int, default=0, help="episode seeds are 1000 * seed + i")
     parser.add_argument("--episodes", type=int, default=10, help="episodes per object and motion")
-    parser.add_argument("--objects", nargs="+", default=list(TEST_OBJECTS))
+    parser.add_argument("--objects", nargs="+", default=list(HANDOVER_OBJECTS))
     parser.add_argument("--motions", nargs="+", default=list(MOTIONS))
     parser.add_argument("--quick", action="store_true", help="2 episodes per cell, short timing")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))

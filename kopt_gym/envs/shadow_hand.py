@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import math
-from pathlib import Path
 from typing import Any
 
 import mujoco
@@ -14,6 +12,7 @@ from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
 
 from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.paths import gymnasium_robotics_assets
 
 __all__ = [
     "ShadowHandTrackEnv",
@@ -65,15 +64,7 @@ HAND_OBJECTS: dict[str, HandObject] = {
 
 
 def _scene_path(object: str) -> str:
-    # find_spec locates the installed package without running its __init__ (which registers
-    # gymnasium-robotics' own envs and prints deprecation notices).
-    spec = importlib.util.find_spec("gymnasium_robotics")
-    if spec is None or not spec.submodule_search_locations:
-        raise InvalidArgumentError(
-            "gymnasium-robotics is not installed; `pip install gymnasium-robotics` (its Shadow "
-            "hand assets are used by ShadowHandTrack-v0)"
-        )
-    root = Path(spec.submodule_search_locations[0]) / "envs" / "assets" / "hand"
+    root = gymnasium_robotics_assets("hand", used_by="ShadowHandTrack-v0 (the Shadow hand)")
     return str(root / HAND_OBJECTS[object].scene)
 
 

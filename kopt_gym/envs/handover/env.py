@@ -269,6 +269,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
             default_camera_config=default_camera_config,
         )
         self.action_space = spaces.Box(-1.0, 1.0, (9,), np.float32)
+        self._dt = self.dt  # s per control step (MujocoEnv recomputes the property per call)
         self._setup_indices()
         self.observation_space = self._make_observation_space()
 
@@ -505,9 +506,9 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         elif self._released:
             self._unheld_steps = 0 if held else self._unheld_steps + 1
             sunk = object_pose[6] < self._release_height - DROP_HEIGHT
-            if contacts[_OBJECT_TABLE] or sunk or self._unheld_steps * self.dt >= DROP_TIME:
+            if contacts[_OBJECT_TABLE] or sunk or self._unheld_steps * self._dt >= DROP_TIME:
                 self._outcome, terminated = "dropped", True
-            elif (self._step_count - self._release_step) * self.dt >= self.hold_seconds - 1e-9:
+            elif (self._step_count - self._release_step) * self._dt >= self.hold_seconds - 1e-9:
                 self._outcome, terminated = "success", True
         truncated = not terminated and self._step_count >= self.max_steps
         if truncated:
@@ -515,7 +516,8 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         obs, info = self._observe(object_pose)
         if terminated or truncated:
             info["outcome"] = self._outcome
-        distance = math.dist(obs["achieved_goal"][4:], obs["desired_goal"][4:])
+        gap = obs["achieved_goal"][4:] - obs["desired_goal"][4:]
+        distance = math.sqrt(gap @ gap)
         reward = -float(distance > self.distance_threshold) if self._sparse else -distance
         if self.render_mode == "human":
             self.render()
@@ -587,14 +589,14 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         self._hand_quat[start:] = quat
 
     def _update_tracker(self, object_pose: np.ndarray) -> None:
-        now = self._step_count * self.dt
+        now = self._step_count * self._dt
         self._true_history[self._step_count] = object_pose
         if now + 1e-9 >= self._next_update:
             self._next_update += 1.0 / self.tracker_hz
             capture = max(now - self.tracker_latency, 0.0)
-            index = int(round(capture / self.dt))
+            index = int(round(capture / self._dt))
             self._tracked = self.tracker.observe(self._true_history[index])
-            self._capture_time = index * self.dt
+            self._capture_time = index * self._dt
 
     def _contact_flags(self) -> np.ndarray:
         flags = np.zeros(7, dtype=bool)
@@ -619,7 +621,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
 
     def _observe(self, object_pose: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         qpos = self._qpos
-        now = self._step_count * self.dt
+        now = self._step_count * self._dt
         age = now - self._capture_time
         opening = float(qpos[self._finger_qpos[0]] + qpos[self._finger_qpos[1]])
         tracked = self._tracked

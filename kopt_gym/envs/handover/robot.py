@@ -22,13 +22,13 @@ grasp force).
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import mujoco
 import numpy as np
 
 from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.paths import gymnasium_robotics_assets
 
 __all__ = [
     "ARM_JOINTS",
@@ -67,15 +67,7 @@ HOME_QPOS = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 0.1, 0.785])
 
 def franka_assets_dir() -> Path:
     """``gymnasium_robotics/envs/assets/kitchen_franka/franka_assets`` of the installed package."""
-    # find_spec locates the package without running its __init__ (which registers envs and
-    # prints deprecation notices).
-    spec = importlib.util.find_spec("gymnasium_robotics")
-    if spec is None or not spec.submodule_search_locations:
-        raise InvalidArgumentError(
-            "gymnasium-robotics is not installed; `pip install gymnasium-robotics` (its Franka "
-            "Panda assets are used by Handover-v0)"
-        )
-    root = Path(spec.submodule_search_locations[0]) / "envs" / "assets" / "kitchen_franka"
+    root = gymnasium_robotics_assets("kitchen_franka", used_by="Handover-v0 (the Franka Panda)")
     root = root / "franka_assets"
     missing = [name for name in _FRAGMENTS if not (root / name).is_file()]
     if missing:
