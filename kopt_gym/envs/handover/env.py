@@ -25,7 +25,7 @@ from kopt_gym.envs.handover.scene import (
 )
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.scanner import DepthCamera, DepthScan, DepthScanner, orbit_viewpoints
-from kopt_gym.tracker import SimulatedTracker, TrackerNoise
+from kopt_gym.tracker import SimulatedTracker, TrackerNoise, resolve_tracker_noise
 
 __all__ = ["HandoverEnv", "OUTCOMES", "OBS_SLICES", "MAX_TRACKER_HZ", "CONTROL_MODES"]
 
@@ -136,9 +136,14 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
     - ``speed`` (float, 0.05 m/s) and ``angular_speed`` (float, 0.5 rad/s): the motion's speeds;
       ``motion_params`` (MotionParams or dict): every other setting of the motions.
     - ``tracker_hz`` (float, 7.6): tracker rate, in (0, 30]. ``tracker_latency`` (float or None:
-      one tracker period plus one camera frame, 1/hz + 1/30 s). ``tracker_noise``
-      (TrackerNoise, dict or None: the defaults, camera at the scene's ``track_camera``) and
-      ``tracker_noise_scale`` (1.0; 0 is a perfect tracker).
+      one tracker period plus one camera frame, 1/hz + 1/30 s). ``tracker_noise``: a preset
+      name of :data:`kopt_gym.tracker.PRESETS` (``"none"``, ``"low"``, ``"default"``,
+      ``"high"``, ``"legacy"``), a TrackerNoise, a dict of its fields or None (``"default"``:
+      a few mm of slowly varying bias, larger along the line of sight, about a degree, rare
+      jumps; the paper's tracker is a particle filter on depth clouds about 1 m away). Its
+      depth axis runs from the scene's ``track_camera`` to the workspace centre unless the
+      caller set ``camera_position`` / ``camera_target``. ``tracker_noise_scale`` (1.0)
+      multiplies the error sizes (0 is a perfect tracker).
     - ``control`` (``"delta"`` | ``"absolute"``).
     - ``episode_seconds`` (30.0), ``hold_seconds`` (2.0).
     - ``scan_on_reset`` (True): scan the object at reset (``depth_camera``: a DepthCamera).
@@ -163,7 +168,10 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
     - v0: initial version.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 30}
+    metadata = {
+        "render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"],
+        "render_fps": 30,
+    }
 
     def __init__(
         self,
@@ -174,7 +182,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         motion_params: MotionParams | dict[str, Any] | None = None,
         tracker_hz: float = 7.6,
         tracker_latency: float | None = None,
-        tracker_noise: TrackerNoise | dict[str, Any] | None = None,
+        tracker_noise: TrackerNoise | str | dict[str, Any] | None = None,
         tracker_noise_scale: float = 1.0,
         control: str = "delta",
         episode_seconds: float = 30.0,
@@ -222,7 +230,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         if joint_noise > 0.5:
             raise InvalidArgumentError("joint_noise must be at most 0.5 rad")
         params = _motion_params(motion_params, speed, angular_speed)
-        noise = _tracker_noise(tracker_noise)
+        noise = resolve_tracker_noise(tracker_noise)
         if depth_camera is not None and not isinstance(depth_camera, DepthCamera):
             raise InvalidArgumentError("depth_camera must be a kopt_gym.scanner.DepthCamera")
 
@@ -261,18 +269,14 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
             default_camera_config=default_camera_config,
         )
         self.action_space = spaces.Box(-1.0, 1.0, (9,), np.float32)
+        self._dt = self.dt  # s per control step (MujocoEnv recomputes the property per call)
         self._setup_indices()
         self.observation_space = self._make_observation_space()
 
         self.tracker_latency = (
             1.0 / self.tracker_hz + self.dt if tracker_latency is None else float(tracker_latency)
         )
-        track_camera = self.model.camera("track_camera").id
-        self.tracker_noise = dataclasses.replace(
-            noise,
-            camera_position=tuple(self.model.cam_pos[track_camera]),
-            camera_target=tuple((np.asarray(params.workspace_low) + params.workspace_high) / 2),
-        ).scaled(tracker_noise_scale)
+        self.tracker_noise = _at_track_camera(noise, self.model, params).scaled(tracker_noise_scale)
         self.tracker = SimulatedTracker(self.tracker_noise, 1.0 / self.tracker_hz)
         self.depth_camera = depth_camera if depth_camera is not None else DepthCamera()
         self.scanner = DepthScanner(self.model, self.depth_camera, geomgroup=SCANNER_GEOMGROUP)
@@ -502,9 +506,9 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         elif self._released:
             self._unheld_steps = 0 if held else self._unheld_steps + 1
             sunk = object_pose[6] < self._release_height - DROP_HEIGHT
-            if contacts[_OBJECT_TABLE] or sunk or self._unheld_steps * self.dt >= DROP_TIME:
+            if contacts[_OBJECT_TABLE] or sunk or self._unheld_steps * self._dt >= DROP_TIME:
                 self._outcome, terminated = "dropped", True
-            elif (self._step_count - self._release_step) * self.dt >= self.hold_seconds - 1e-9:
+            elif (self._step_count - self._release_step) * self._dt >= self.hold_seconds - 1e-9:
                 self._outcome, terminated = "success", True
         truncated = not terminated and self._step_count >= self.max_steps
         if truncated:
@@ -512,7 +516,8 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         obs, info = self._observe(object_pose)
         if terminated or truncated:
             info["outcome"] = self._outcome
-        distance = math.dist(obs["achieved_goal"][4:], obs["desired_goal"][4:])
+        gap = obs["achieved_goal"][4:] - obs["desired_goal"][4:]
+        distance = math.sqrt(gap @ gap)
         reward = -float(distance > self.distance_threshold) if self._sparse else -distance
         if self.render_mode == "human":
             self.render()
@@ -584,14 +589,14 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         self._hand_quat[start:] = quat
 
     def _update_tracker(self, object_pose: np.ndarray) -> None:
-        now = self._step_count * self.dt
+        now = self._step_count * self._dt
         self._true_history[self._step_count] = object_pose
         if now + 1e-9 >= self._next_update:
             self._next_update += 1.0 / self.tracker_hz
             capture = max(now - self.tracker_latency, 0.0)
-            index = int(round(capture / self.dt))
+            index = int(round(capture / self._dt))
             self._tracked = self.tracker.observe(self._true_history[index])
-            self._capture_time = index * self.dt
+            self._capture_time = index * self._dt
 
     def _contact_flags(self) -> np.ndarray:
         flags = np.zeros(7, dtype=bool)
@@ -616,7 +621,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
 
     def _observe(self, object_pose: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         qpos = self._qpos
-        now = self._step_count * self.dt
+        now = self._step_count * self._dt
         age = now - self._capture_time
         opening = float(qpos[self._finger_qpos[0]] + qpos[self._finger_qpos[1]])
         tracked = self._tracked
@@ -677,17 +682,20 @@ def _motion_params(value, speed: float, angular_speed: float) -> MotionParams:
     raise InvalidArgumentError("motion_params must be a MotionParams, a dict or None")
 
 
-def _tracker_noise(value) -> TrackerNoise:
-    if value is None:
-        return TrackerNoise()
-    if isinstance(value, TrackerNoise):
-        return value
-    if isinstance(value, dict):
-        names = [f.name for f in dataclasses.fields(TrackerNoise)]
-        unknown = set(value) - set(names)
-        if unknown:
-            raise InvalidArgumentError(
-                f"unknown tracker_noise keys {sorted(unknown)}; valid keys: {names}"
-            )
-        return TrackerNoise(**value)
-    raise InvalidArgumentError("tracker_noise must be a TrackerNoise, a dict or None")
+def _at_track_camera(noise: TrackerNoise, model: mujoco.MjModel, params: MotionParams):
+    """``noise`` with its camera (which sets the depth axis of the error model) moved to the
+    scene's ``track_camera``, looking at the workspace centre, unless the caller placed it."""
+    default = TrackerNoise()
+    if (noise.camera_position, noise.camera_target) != (
+        default.camera_position,
+        default.camera_target,
+    ):
+        return noise
+    camera = model.camera("track_camera").id
+    return dataclasses.replace(
+        noise,
+        camera_position=tuple(float(x) for x in model.cam_pos[camera]),
+        camera_target=tuple(
+            float(x) for x in (np.add(params.workspace_low, params.workspace_high) / 2)
+        ),
+    )
