@@ -44,6 +44,7 @@ from kopt_gym.io import atomic_path, to_jsonable  # noqa: E402
 
 TRACK_OBJECTS = ("big_can", "dishwash", "lego_toy")
 TRACKS = ("track_translate", "track_rotate")
+SECTIONS = ("table1", "baselines", "table2", "table3", "speed", "ik")
 BASELINES = ("scripted", "fixed_grasp", "always_switch", "jacobian_ik", "paper_de")
 
 
@@ -65,7 +66,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--out", type=Path, default=Path("runs/bench_handover"))
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--objects", nargs="+", default=list(TEST_OBJECTS),
+                        help="Table 1 / baseline objects")  # fmt: skip
+    parser.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=SECTIONS,
+                        help="experiments to run (default all)")  # fmt: skip
     args = parser.parse_args(argv)
+    sections = set(args.sections)
     quick = args.quick
     episodes = args.episodes or (1 if quick else 10)
     base_episodes = args.baseline_episodes or (1 if quick else 3)
@@ -75,26 +81,28 @@ def main(argv: list[str] | None = None) -> dict:
     speed_objects = ("big_can",) if quick else TRACK_OBJECTS
     random_kwargs = dict(MOTION_SETTINGS["random"])
     jobs = []
-    baseline_objects = TRACK_OBJECTS if quick else TEST_OBJECTS
+    objects = tuple(args.objects)
+    baseline_objects = tuple(o for o in objects if o in TRACK_OBJECTS) if quick else objects
     tracks = TRACKS[:1] if quick else TRACKS
-    for obj in TEST_OBJECTS:
-        jobs.append(("planner", obj, "random", random_kwargs, {}, seeds, 30.0, "table1"))
-        if obj not in baseline_objects:
+    for obj in objects:
+        if "table1" in sections or "baselines" in sections:
+            jobs.append(("planner", obj, "random", random_kwargs, {}, seeds, 30.0, "table1"))
+        if obj not in baseline_objects or "baselines" not in sections:
             continue
         for variant in BASELINES:
             jobs.append((variant, obj, "random", random_kwargs, {}, seeds[:base_episodes], 30.0,
                          "baseline"))  # fmt: skip
     for obj in TRACK_OBJECTS:
         for track in tracks:
-            for n in (10, 20, 30):
+            for n in (10, 20, 30) if {"table2", "table3"} & sections else ():
                 jobs.append(("planner", obj, track, {}, {"n_hypotheses": n, "permit_grasp": False},
                              seeds[:1], track_seconds, f"table2:{n}"))  # fmt: skip
-            for delta in (0.2, 0.4, 0.6, 0.8):
+            for delta in (0.2, 0.4, 0.6, 0.8) if "table3" in sections else ():
                 if delta == 0.2:
                     continue  # the same run as Table 2's N = 20
                 jobs.append(("planner", obj, track, {}, {"delta_c": delta, "permit_grasp": False},
                              seeds[:1], track_seconds, f"table3:{delta}"))  # fmt: skip
-    for motion in ("linear", "sinusoid", "circular"):
+    for motion in ("linear", "sinusoid", "circular") if "speed" in sections else ():
         for speed in speeds:
             for obj in speed_objects:
                 jobs.append(("planner", obj, motion, {"speed": speed}, {},
@@ -111,7 +119,7 @@ def main(argv: list[str] | None = None) -> dict:
     lines = ["## Table 1: random motion, success and switches",
              "", "| object | switches T-1 / T-2 / T-3 | success % | failures |",
              "|---|---|---|---|"]  # fmt: skip
-    for job, result in by_tag["table1"]:
+    for job, result in by_tag.get("table1", []):
         eps = result["episodes"]
         counts = outcome_counts(eps)
         sw = [e["summary"]["switches"] for e in eps[:3]]
@@ -121,22 +129,23 @@ def main(argv: list[str] | None = None) -> dict:
         lines.append(
             f"| {job[1]} | {' / '.join(map(str, sw))} | {100 * rate:.0f} | {fails or '-'} |"
         )
-    total = sum(v["success_rate"] * episodes for v in table1.values()) / (episodes * len(table1))
-    lines.append(f"| **all** | | **{100 * total:.1f}** | |")
+    if table1:
+        total = sum(v["success_rate"] for v in table1.values()) / len(table1)
+        lines.append(f"| **all** | | **{100 * total:.1f}** | |")
 
     baselines = {}
     lines += ["", "## Baselines (random motion, same objects and seeds)", "",
               "| policy | success % | episodes | failures |", "|---|---|---|---|"]  # fmt: skip
     groups: dict = {}
-    for job, result in by_tag["baseline"]:
+    for job, result in by_tag.get("baseline", []):
         groups.setdefault(job[0], []).extend(result["episodes"])
     planner_same = [
         e
-        for job, r in by_tag["table1"]
+        for job, r in by_tag.get("table1", [])
         if job[1] in baseline_objects
         for e in r["episodes"][:base_episodes]
     ]
-    groups = {"planner (same trials)": planner_same, **groups}
+    groups = {"planner (same trials)": planner_same, **groups} if groups else {}
     for name, eps in groups.items():
         counts = outcome_counts(eps)
         rate = counts["success"] / len(eps)
@@ -155,8 +164,9 @@ def main(argv: list[str] | None = None) -> dict:
             value = tag.split(":")[1]
             (table2 if tag.startswith("table2") else table3)[obj][value] = stats
     for obj in TRACK_OBJECTS:
-        table3[obj]["0.2"] = table2[obj]["20"]
-        table3[obj] = {k: table3[obj][k] for k in ("0.2", "0.4", "0.6", "0.8")}
+        if table3[obj]:
+            table3[obj]["0.2"] = table2[obj]["20"]
+            table3[obj] = {k: table3[obj][k] for k in ("0.2", "0.4", "0.6", "0.8")}
     for title, table, label in (("Table 2: hypotheses N (tracks)", table2, "N"),
                                 ("Table 3: switching threshold delta_c, N = 20", table3,
                                  "delta_c")):  # fmt: skip
@@ -186,23 +196,29 @@ def main(argv: list[str] | None = None) -> dict:
             t = "-" if not times else f"{np.median(times):.1f}"
             lines.append(f"| {motion} | {value} | {100 * cells[value]['success_rate']:.0f} | {t} |")
 
-    planner_eps = [e for _, r in by_tag["table1"] for e in r["episodes"]]
-    cycle_ms = float(np.median([e["policy_ms"] for e in planner_eps]))
-    env_ms = float(np.median([e["env_ms"] for e in planner_eps]))
-    cycle_hz = 1e3 / cycle_ms
-    ik = ik_comparison(seed=args.seed)
-    lines += ["", "## Cycle rate (N = 20, Table 1 episodes)", "",
-              f"planner cycle {cycle_ms:.1f} ms = **{cycle_hz:.1f} Hz**; env step {env_ms:.2f} ms "
-              f"in the same processes (cycle / env step = {cycle_ms / env_ms:.1f})", "",
-              "## IK: DE vs Jacobian (mink), approach + grip waypoints of 20 grasps", "",
-              "| IK | ms per cycle | position cm (median) | rotation deg (median) | eq. 8 error "
-              "| colliding |",
-              "|---|---|---|---|---|---|"]  # fmt: skip
-    for name in ("de_paper", "de_polish", "jacobian_mink"):
-        s = ik[name]
-        lines.append(f"| {name} | {s['ms_per_cycle']:.1f} | {s['position_cm_median']:.2f} | "
-                     f"{s['rotation_deg_median']:.1f} | {s['task_error_median']:.4f} | "
-                     f"{100 * s['colliding']:.0f} % |")  # fmt: skip
+    planner_eps = [e for _, r in by_tag.get("table1", []) for e in r["episodes"]]
+    cycle_ms = env_ms = cycle_hz = None
+    if planner_eps:
+        cycle_ms = float(np.median([e["policy_ms"] for e in planner_eps]))
+        env_ms = float(np.median([e["env_ms"] for e in planner_eps]))
+        cycle_hz = 1e3 / cycle_ms
+        lines += ["", "## Cycle rate (N = 20, Table 1 episodes)", "",
+                  f"planner cycle {cycle_ms:.1f} ms = **{cycle_hz:.1f} Hz**; env step "
+                  f"{env_ms:.2f} ms in the same processes (cycle / env step = "
+                  f"{cycle_ms / env_ms:.1f})"]  # fmt: skip
+    ik = ik_comparison(seed=args.seed) if "ik" in sections else {}
+    if ik:
+        lines += ["", "## IK: DE vs Jacobian (mink), approach + grip waypoints of 20 grasps", "",
+                  f"env step in the same process: {ik['env_step_ms']:.2f} ms", "",
+                  "| IK | ms per cycle | position cm (median) | rotation deg (median) | "
+                  "eq. 8 error | colliding |", "|---|---|---|---|---|---|"]  # fmt: skip
+        for name in ("de_paper", "de_polish", "jacobian_mink"):
+            row = ik[name]
+            lines.append(
+                f"| {name} | {row['ms_per_cycle']:.1f} | {row['position_cm_median']:.2f} | "
+                f"{row['rotation_deg_median']:.1f} | {row['task_error_median']:.4f} | "
+                f"{100 * row['colliding']:.0f} % |"
+            )
     text = "\n".join(lines)
     print(text)
     out = {"table1": table1, "table2": table2, "table3": table3, "speed": speed,
@@ -214,12 +230,25 @@ def main(argv: list[str] | None = None) -> dict:
     if args.json is not None:
         with atomic_path(args.json, suffix=".json") as tmp:
             tmp.write_text(json.dumps(to_jsonable(out), indent=1))
-        _figures(by_tag, speed, args.json.with_suffix(""))
+        _figures(by_tag, speed, args.json.with_suffix(""), args.seed)
     return out
 
 
-def _figures(by_tag: dict, speed: dict, stem: Path) -> None:
+def _figures(by_tag: dict, speed: dict, stem: Path, seed: int = 0) -> None:
+    import gymnasium as gym
+
+    from baselines.grasp_planner.contact_model import default_generator, scan_features
+    from baselines.grasp_planner.rendering import plot_hypotheses
     from kopt_gym.plotting import plt, save_figure
+
+    for obj in TRACK_OBJECTS:  # Fig. 6-like: the top hypotheses on each test cloud
+        env = gym.make("kopt_gym/Handover-v0", object=obj)
+        _, info = env.reset(seed=seed)
+        scan = info["object_scan"]
+        hyp = default_generator().generate(scan_features(scan), 10)
+        title = f"{obj}: top 10 grasp hypotheses (red best, blue second)"
+        plot_hypotheses(scan.points, hyp, f"{stem}_hypotheses_{obj}.png", title=title)
+        env.close()
 
     items = [(job, r) for job, r in by_tag.get("table2:20", [])][:3]
     if items:

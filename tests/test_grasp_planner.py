@@ -215,7 +215,7 @@ def test_a_short_handover_of_a_slowly_moving_can_succeeds():
     from baselines.grasp_planner.policy import GraspPlannerPolicy
 
     env = gym.make("kopt_gym/Handover-v0", object="can", motion="random", speed=0.03)
-    policy = GraspPlannerPolicy(env, n_hypotheses=10)
+    policy = GraspPlannerPolicy(env, n_hypotheses=20)
     obs, info = env.reset(seed=0)
     policy.reset(obs, info)
     while True:
@@ -226,3 +226,26 @@ def test_a_short_handover_of_a_slowly_moving_can_succeeds():
     summary = policy.summary()
     assert summary["ik_calls"] == summary["cycles"] > 0
     assert summary["task_error"] is not None and summary["task_error"] >= 0
+
+
+def test_fig6_markers_are_drawn_in_the_frame():
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    from baselines.grasp_planner.policy import GraspPlannerPolicy
+    from baselines.grasp_planner.rendering import GraspPlanRender
+
+    env = gym.make("kopt_gym/Handover-v0", object="big_can", render_mode="rgb_array",
+                   width=160, height=120)  # fmt: skip
+    policy = GraspPlannerPolicy(env, n_hypotheses=5)
+    wrapped = GraspPlanRender(env, policy)
+    obs, info = wrapped.reset(seed=0)
+    policy.reset(obs, info)
+    plain = wrapped.render()  # no cycle yet: no markers
+    obs, *_ = wrapped.step(policy.act(obs))
+    roles = [role for _, role in policy.markers()]
+    assert roles.count("current") == 1 and roles.count("next") == 1 and len(roles) == 5
+    frame = wrapped.render()
+    red = (frame[..., 0] > 180) & (frame[..., 1] < 80) & (frame[..., 2] < 80)
+    red_plain = (plain[..., 0] > 180) & (plain[..., 1] < 80) & (plain[..., 2] < 80)
+    assert red.sum() > red_plain.sum()
+    wrapped.close()

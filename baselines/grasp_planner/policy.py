@@ -78,7 +78,13 @@ class GraspPlannerPolicy:
             population carries over between cycles).
         extrapolate: predict the object pose to the present (constant velocity from the last
             two tracker updates, plus ``lead`` s for the servos' lag).
+        lead: s the extrapolation looks ahead of the present.
         generator: the grasp generator (default: trained on the two training objects).
+        settle_time: s the tool must stay within ``grasp_tolerance`` ``(m, rad)`` of the
+            approach waypoint before the grasp is permitted.
+        approach_time: s from the approach to the grip waypoint.
+        collision_margin: m of clearance the IK keeps (the person's hand: ``IKSettings``).
+        collision_penalty: eq. (8) units added to a colliding waypoint's error.
         global_planning_time: PRM time budget (s).
         permit_grasp: False tracks the object without ever grasping (the paper's
             semi-controlled experiments, Tables 2-3).
