@@ -1,161 +1,380 @@
-"""Baselines for in-hand object tracking from joint angles (the report's weaker models + FAQ).
+"""Baselines for in-hand object tracking from proprioception (the report's weaker models + FAQ).
 
-Every model maps ``(joints_prev (B, 24), joints (B, 24), object_prev (B, 7))`` to the next
-object pose ``(B, 7)`` ``[qw qx qy qz x y z]`` (world frame, m) with ``predict_batch``, the same
-call as :class:`predictors.mlp.MLPPredictor`, so open-loop tracking runs them all alike.
+Every baseline is a :class:`predictors.pose_estimator.InHandEstimator`, like the MLP: the same
+``fit`` / ``predict_batch`` / ``track`` / ``save`` / ``load``.
 
 - :class:`ConstantPose`: the object does not move.
-- :class:`RigidGrasp`: the object moves rigidly with the palm (forward kinematics of the hand
-  model): the report's FAQ answer to "why not just use the hand's kinematics".
-- :class:`LinearRegression` and :class:`PolynomialRegression` (degree 2-5): the report's first
-  models (both underfit there). They regress the same targets from the same 55-D input as the
-  MLP, by ridge least squares on standardised features. The polynomial has the powers of each
-  input up to ``degree`` and, for degree 2, all pairwise products: a full degree-5 expansion of
-  55 inputs would have 5.4 million terms.
+- :class:`RigidGrasp`: the object moves rigidly with the palm (forward kinematics of the hand):
+  the report's FAQ answer to "why not just use the hand's kinematics".
+- :class:`RegressionEstimator` (and its names :class:`LinearRegression`,
+  :class:`PolynomialRegression`): the report's first models (both underfit there). Ridge least
+  squares of the same targets from the same features as an MLP with the same
+  :class:`predictors.hand_encoding.Encoding`, fitted on all the rows the MLP trains on (the
+  normal equations are accumulated chunk by chunk, so 10 million rows fit in memory).
+
+Polynomial terms, the same structure at every degree ``d``: the features standardised (``u``),
+every power ``u_i^p`` for ``p = 2 .. d``, and every pairwise product ``u_i u_k`` (i < k), plus a
+bias; degree 1 is linear. (A full degree-5 expansion of 57 features would have 5.4 million
+terms.) The terms of degree ``d`` are a prefix of those of ``d + 1``, so :func:`fit_regressions`
+fits every degree from one pass over the data.
 """
 
 from __future__ import annotations
 
-import itertools
-from collections.abc import Mapping
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
 
-import mujoco
 import numpy as np
+import scipy.linalg
 
-from kopt_gym import geometry
-from kopt_gym.errors import InvalidArgumentError, NotFittedError
-from predictors.mlp import apply_update, features, targets
+from kopt_gym import quaternion as Q
+from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.hand_kinematics import PalmKinematics, shadow_palm
+from kopt_gym.hand_pairs import BASE_FIELDS, PairDataset
+from predictors.checkpoint import load_checkpoint, save_checkpoint
+from predictors.hand_encoding import Encoding
+from predictors.pose_estimator import HandReading, InHandEstimator
 
-__all__ = ["ConstantPose", "RigidGrasp", "LinearRegression", "PolynomialRegression"]
+__all__ = [
+    "ConstantPose",
+    "RigidGrasp",
+    "RegressionEstimator",
+    "LinearRegression",
+    "PolynomialRegression",
+    "fit_regressions",
+    "DEGREES",
+]
+
+DEGREES = (1, 2, 3, 4, 5)
+_CHUNK = 8192  # rows per normal-equation update
+_STATS_ROWS = 1_000_000
+_VERSION = 1
 
 
-def _check(joints_prev, joints, object_prev) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Validated float arrays (NaN object poses are allowed: diverged tracks stay NaN)."""
-    jp, j, op = (np.asarray(a, dtype=np.float64) for a in (joints_prev, joints, object_prev))
-    if jp.ndim != 2 or jp.shape[1] != 24 or j.shape != jp.shape or op.shape != (len(jp), 7):
-        raise InvalidArgumentError(
-            f"expected joints_prev (B, 24), joints (B, 24), object_prev (B, 7); got "
-            f"{jp.shape}, {j.shape}, {op.shape}"
-        )
-    return jp, j, op
+def _check(previous, current, object_prev) -> tuple[HandReading, HandReading, np.ndarray]:
+    prev, cur = HandReading.coerce(previous), HandReading.coerce(current)
+    op = np.asarray(object_prev, dtype=np.float64)
+    if op.ndim != 2 or op.shape[1] != 7:
+        raise InvalidArgumentError(f"object_prev must have shape (B, 7), got {op.shape}")
+    prev.check((), (len(op),))
+    cur.check((), (len(op),))
+    return prev, cur, op
 
 
-class ConstantPose:
+def _kinematics_state(kin: PalmKinematics) -> dict[str, np.ndarray]:
+    return {f"kin_{k}": v for k, v in kin.state().items()}
+
+
+def _kinematics_from(arrays: Mapping[str, np.ndarray]) -> PalmKinematics:
+    return PalmKinematics.from_state({k[4:]: v for k, v in arrays.items() if k[:4] == "kin_"})
+
+
+class ConstantPose(InHandEstimator):
     """The object stays where it was."""
 
     name = "constant"
+    kind = "constant_pose"
 
-    def fit(self, pairs: Mapping[str, np.ndarray]) -> ConstantPose:
+    def fit(self, data: Any = None, rows: np.ndarray | None = None) -> ConstantPose:
         return self
 
-    def predict_batch(self, joints_prev, joints, object_prev) -> np.ndarray:
-        return _check(joints_prev, joints, object_prev)[2].copy()
+    @property
+    def is_fitted(self) -> bool:
+        return True
+
+    def predict_batch(self, previous, current, object_prev) -> np.ndarray:
+        return _check(previous, current, object_prev)[2].copy()
+
+    def save(self, path: str | os.PathLike) -> Path:
+        return save_checkpoint(path, self.kind, _VERSION, {}, {})
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> ConstantPose:
+        load_checkpoint(path, cls.kind, _VERSION)
+        return cls()
 
 
-class RigidGrasp:
-    """The object keeps its pose relative to the palm (forward kinematics of the hand model).
+class RigidGrasp(InHandEstimator):
+    """The object keeps its pose relative to the palm (forward kinematics of the hand).
 
     Args:
-        model: the hand's MuJoCo model (``env.unwrapped.model``); its first 24 qpos are the hand
-            joints in :data:`kopt_gym.envs.shadow_hand.HAND_JOINTS` order.
-        palm_body: name of the palm body.
+        model: a hand MuJoCo model (e.g. ``env.unwrapped.model``) to take the palm's kinematic
+            chain from; default the Shadow hand of ``kopt_gym/ShadowHandTrack-v0``.
+        palm_body: name of the palm body in ``model``.
+        kinematics: the palm kinematics directly (instead of ``model``).
     """
 
     name = "rigid_grasp"
+    kind = "rigid_grasp"
 
-    def __init__(self, model: mujoco.MjModel, palm_body: str = "robot0:palm") -> None:
-        self.model = model
-        self.data = mujoco.MjData(model)
-        self.palm = model.body(palm_body).id
+    def __init__(self, model=None, palm_body: str = "robot0:palm",
+                 kinematics: PalmKinematics | None = None) -> None:  # fmt: skip
+        if kinematics is None:
+            kinematics = shadow_palm() if model is None else PalmKinematics.from_model(
+                model, palm_body)  # fmt: skip
+        self.kinematics = kinematics
 
-    def fit(self, pairs: Mapping[str, np.ndarray]) -> RigidGrasp:
+    def fit(self, data: Any = None, rows: np.ndarray | None = None) -> RigidGrasp:
         return self
+
+    @property
+    def is_fitted(self) -> bool:
+        return True
 
     def palm_poses(self, joints: np.ndarray) -> np.ndarray:
         """Palm world poses ``(B, 7)`` for joint angles ``(B, 24)`` (rad)."""
-        out = np.empty((len(joints), 7))
-        for i, q in enumerate(joints):  # mj_kinematics is per configuration
-            self.data.qpos[:24] = q
-            mujoco.mj_kinematics(self.model, self.data)
-            out[i, :4] = self.data.xquat[self.palm]
-            out[i, 4:] = self.data.xpos[self.palm]
-        return out
+        return self.kinematics.poses(np.asarray(joints, dtype=np.float64))
 
-    def predict_batch(self, joints_prev, joints, object_prev) -> np.ndarray:
-        jp, j, op = _check(joints_prev, joints, object_prev)
-        palm_prev, palm = self.palm_poses(jp), self.palm_poses(j)
-        in_palm = geometry.relative(palm_prev, op)  # T^{palm, object}, held fixed
-        return geometry.compose(palm, in_palm)
+    def predict_batch(self, previous, current, object_prev) -> np.ndarray:
+        prev, cur, op = _check(previous, current, object_prev)
+        in_palm = Q.relative(self.palm_poses(prev.joints), op)  # T^{palm, object}, held fixed
+        return Q.compose(self.palm_poses(cur.joints), in_palm)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        return save_checkpoint(path, self.kind, _VERSION, {}, _kinematics_state(self.kinematics))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> RigidGrasp:
+        _, arrays = load_checkpoint(path, cls.kind, _VERSION)
+        return cls(kinematics=_kinematics_from(arrays))
 
 
-class LinearRegression:
-    """Ridge regression of the pose change on the MLP's 55-D input.
+def _terms(u: np.ndarray, degree: int, pairs: np.ndarray) -> np.ndarray:
+    """Polynomial terms ``(N, T)`` of standardised features ``u`` ``(N, D)`` (see the module)."""
+    blocks = [u]
+    if degree >= 2:
+        blocks += [u * u, u[:, pairs[0]] * u[:, pairs[1]]]
+    blocks += [u**p for p in range(3, degree + 1)]
+    return np.concatenate(blocks, axis=1)
+
+
+def n_terms(dim: int, degree: int) -> int:
+    """Number of non-bias terms of a degree-``degree`` polynomial of ``dim`` features."""
+    return dim * degree + (dim * (dim - 1) // 2 if degree >= 2 else 0)
+
+
+class RegressionEstimator(InHandEstimator):
+    """Ridge regression of the pose change on polynomial terms of an :class:`Encoding`'s
+    features (degree 1: linear).
 
     Args:
-        update: ``"add"`` or ``"se3"`` (as :class:`predictors.mlp.MLPPredictor`).
-        ridge: L2 penalty on standardised features.
+        degree: 1 (linear) to 5.
+        inputs, update, extras: the :class:`Encoding` (default: palm frame, 6-D rotation,
+            rotation-vector update).
+        ridge: L2 penalty per row on the standardised terms (the bias is not penalised).
+        kinematics: the palm kinematics (default: the Shadow hand).
     """
 
-    name = "linear"
+    kind = "hand_regression"
 
-    def __init__(self, update: str = "se3", ridge: float = 1e-3) -> None:
-        if update not in ("add", "se3"):
-            raise InvalidArgumentError("update must be 'add' or 'se3'")
-        self.update, self.ridge = update, float(ridge)
-        self.weights: np.ndarray | None = None
+    def __init__(
+        self,
+        degree: int = 1,
+        inputs: str = "palm",
+        update: str = "rotvec",
+        extras: tuple[str, ...] = (),
+        ridge: float = 1e-3,
+        kinematics: PalmKinematics | None = None,
+    ) -> None:
+        if degree not in DEGREES:
+            raise InvalidArgumentError(f"degree must be one of {DEGREES}, got {degree}")
+        if not ridge >= 0:
+            raise InvalidArgumentError(f"ridge={ridge}; pass a number >= 0")
+        self.degree, self.ridge = int(degree), float(ridge)
+        self.encoding = Encoding(inputs, update, tuple(extras))
+        self.requires = self.encoding.extras
+        self.kinematics = kinematics or shadow_palm()
+        self.name = "linear" if degree == 1 else f"poly{degree}"
+        self.weights: np.ndarray | None = None  # (1 + T, K)
+        dim = self.encoding.feature_dim
+        self._pairs = np.array(np.triu_indices(dim, k=1))
 
-    def _expand(self, x: np.ndarray) -> np.ndarray:
-        return x
+    @property
+    def is_fitted(self) -> bool:
+        return self.weights is not None
 
-    def fit(self, pairs: Mapping[str, np.ndarray]) -> LinearRegression:
-        """Least squares on ``pairs`` (keys joints_prev, joints, object_prev, object)."""
-        x = self._expand(features(pairs["joints_prev"], pairs["joints"], pairs["object_prev"]))
-        y = targets(pairs["object_prev"], pairs["object"], self.update)
-        self.mean, self.std = x.mean(0), x.std(0) + 1e-8
-        z = np.concatenate([(x - self.mean) / self.std, np.ones((len(x), 1))], axis=1)
-        gram = z.T @ z + self.ridge * len(z) * np.eye(z.shape[1])
-        self.weights = np.linalg.solve(gram, z.T @ y)
+    def fit(self, data: Any, rows: np.ndarray | None = None) -> RegressionEstimator:
+        """Least squares on ``rows`` of pairs (a PairDataset or a dict of its arrays)."""
+        fitted = fit_regressions(data, rows, (self.degree,), self.encoding, self.ridge,
+                                 self.kinematics)[self.degree]  # fmt: skip
+        self.__dict__.update(fitted.__dict__)
         return self
 
-    def predict_batch(self, joints_prev, joints, object_prev) -> np.ndarray:
-        if self.weights is None:
-            raise NotFittedError(f"{type(self).__name__} is not fitted; call fit(pairs) first")
-        jp, j, op = _check(joints_prev, joints, object_prev)
+    def _states(self, pairs: Mapping[str, np.ndarray], object_prev: np.ndarray):
+        enc = self.encoding
+        palm_prev = palm = None
+        if enc.inputs == "palm":
+            palm_prev = self.kinematics.poses(np.asarray(pairs["joints_prev"], np.float64))
+            palm = self.kinematics.poses(np.asarray(pairs["joints"], np.float64))
+        return enc.state(object_prev, palm_prev), palm_prev, palm
+
+    def _design(self, pairs: Mapping[str, np.ndarray], state: np.ndarray) -> np.ndarray:
+        pairs = {k: np.asarray(v, dtype=np.float64) for k, v in pairs.items()}
+        u = (self.encoding.features(pairs, state) - self.x_mean) / self.x_std
+        z = (_terms(u, self.degree, self._pairs) - self.t_mean) / self.t_std
+        return np.concatenate([np.ones((len(z), 1)), z], axis=1)
+
+    def predict_batch(self, previous, current, object_prev) -> np.ndarray:
+        self._require_fitted()
+        prev, cur, op = _check(previous, current, object_prev)
+        for reading, req in ((prev, self._prev_requires), (cur, self.requires)):
+            reading.check(req, (len(op),))
+        pairs = cur.pairs(prev)
+        out = np.full((len(op), 7), np.nan)
+        ok = np.isfinite(op).all(axis=1)
+        if not ok.any():
+            return out
+        pairs = {k: v[ok] for k, v in pairs.items()}
+        state, _, palm = self._states(pairs, op[ok])
         with np.errstate(over="ignore", invalid="ignore"):
-            x = (self._expand(features(jp, j, op)) - self.mean) / self.std
-            delta = np.concatenate([x, np.ones((len(x), 1))], axis=1) @ self.weights
-        # Fed its own predictions, a polynomial can leave its training range and blow up:
-        # such rows come back as NaN (diverged) instead of raising.
-        quat_norm = np.linalg.norm(
-            (op[:, :4] if self.update == "add" else 0) + delta[:, :4], axis=1
-        )
-        bad = ~np.isfinite(delta).all(axis=1) | ~(quat_norm > 1e-9) | (quat_norm > 1e6)
-        delta[bad] = 0.0
-        if self.update == "se3":
-            delta[bad, 0] = 1.0
-        out = apply_update(op, delta, self.update)
-        out[bad] = np.nan
+            delta = self._design(pairs, state) @ self.weights
+            nxt = self.encoding.apply(state, np.where(np.isfinite(delta), delta, 0.0))
+            world = self.encoding.world(nxt, palm)
+        # Fed its own estimates, a polynomial can leave its training range and blow up: such
+        # rows come back NaN (diverged) instead of raising.
+        bad = ~np.isfinite(delta).all(axis=1) | (np.abs(world[:, 4:]) > 1e3).any(axis=1)
+        world[bad] = np.nan
+        out[ok] = world
         return out
 
+    @property
+    def _prev_requires(self) -> tuple[str, ...]:
+        return ("velocities",) if "velocities" in self.encoding.extras else ()
 
-class PolynomialRegression(LinearRegression):
-    """Ridge regression on polynomial features of the 55-D input (see the module docstring)."""
+    def save(self, path: str | os.PathLike) -> Path:
+        self._require_fitted()
+        config = {"degree": self.degree, "ridge": self.ridge, **self.encoding.as_dict()}
+        arrays = dict(weights=self.weights, x_mean=self.x_mean, x_std=self.x_std,
+                      t_mean=self.t_mean, t_std=self.t_std,
+                      **_kinematics_state(self.kinematics))  # fmt: skip
+        return save_checkpoint(path, self.kind, _VERSION, config, arrays)
 
-    def __init__(self, degree: int = 2, update: str = "se3", ridge: float = 1e-3) -> None:
-        if degree not in (2, 3, 4, 5):
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> RegressionEstimator:
+        config, arrays = load_checkpoint(path, cls.kind, _VERSION)
+        model = RegressionEstimator(
+            config["degree"], config["inputs"], config["update"], tuple(config["extras"]),
+            config["ridge"], _kinematics_from(arrays),
+        )  # fmt: skip
+        for k in ("weights", "x_mean", "x_std", "t_mean", "t_std"):
+            setattr(model, k, arrays[k])
+        return model
+
+
+class LinearRegression(RegressionEstimator):
+    """Ridge regression of the pose change on the features (degree 1)."""
+
+    def __init__(self, inputs: str = "palm", update: str = "rotvec", ridge: float = 1e-3,
+                 **kwargs) -> None:  # fmt: skip
+        super().__init__(1, inputs, update, ridge=ridge, **kwargs)
+
+
+class PolynomialRegression(RegressionEstimator):
+    """Ridge regression on polynomial terms of degree 2-5 (see the module docstring)."""
+
+    def __init__(self, degree: int = 2, inputs: str = "palm", update: str = "rotvec",
+                 ridge: float = 1e-3, **kwargs) -> None:  # fmt: skip
+        if degree not in DEGREES[1:]:
             raise InvalidArgumentError(f"degree must be 2, 3, 4 or 5, got {degree}")
-        super().__init__(update, ridge)
-        self.degree = degree
-        self.name = f"poly{degree}"
-        self._pairs = list(itertools.combinations(range(55), 2)) if degree == 2 else []
+        super().__init__(degree, inputs, update, ridge=ridge, **kwargs)
 
-    def _expand(self, x: np.ndarray) -> np.ndarray:
-        # scale each input to about unit range first so high powers stay well conditioned
-        if not hasattr(self, "_scale"):
-            self._centre, self._scale = x.mean(0), x.std(0) + 1e-8
-        u = (x - self._centre) / self._scale
-        blocks = [u**p for p in range(1, self.degree + 1)]
-        if self._pairs:
-            i, k = np.array(self._pairs).T
-            blocks.append(u[:, i] * u[:, k])
-        return np.concatenate(blocks, axis=1)
+
+def _chunks(data: Any, rows: np.ndarray, fields: tuple[str, ...]):
+    for a in range(0, len(rows), 65536):
+        r = rows[a : a + 65536]
+        if isinstance(data, PairDataset):
+            yield data.read(r, fields=fields)
+        else:
+            yield {k: np.asarray(data[k])[r] for k in fields}
+
+
+def fit_regressions(
+    data: Any,
+    rows: np.ndarray | None = None,
+    degrees: Sequence[int] = DEGREES,
+    encoding: Encoding | None = None,
+    ridge: float = 1e-3,
+    kinematics: PalmKinematics | None = None,
+    progress: bool = False,
+) -> dict[int, RegressionEstimator]:
+    """Fit ridge regressions of every degree in ``degrees`` on ``rows`` of ``data`` in one pass.
+
+    The normal equations of the highest degree are accumulated over all rows in float32 chunks
+    (centred and scaled terms, summed in float64); each degree solves its leading block.
+    """
+    encoding = encoding or Encoding()
+    degrees = sorted({int(d) for d in degrees})
+    if not degrees or any(d not in DEGREES for d in degrees):
+        raise InvalidArgumentError(f"degrees={degrees}; pass some of {DEGREES}")
+    top = RegressionEstimator(degrees[-1], encoding.inputs, encoding.update, encoding.extras,
+                              ridge, kinematics)  # fmt: skip
+    n_all = len(data) if isinstance(data, PairDataset) else len(data["joints"])
+    rows = np.arange(n_all) if rows is None else np.unique(np.asarray(rows, dtype=np.int64))
+    if len(rows) == 0:
+        raise InvalidArgumentError("no rows to fit on")
+    fields = (*[k for k in BASE_FIELDS if k not in ("episode", "step")], *encoding.needs)
+    if isinstance(data, PairDataset):
+        missing = [k for k in fields if k not in data.fields]
+    else:
+        missing = [k for k in fields if k not in data]
+    if missing:
+        raise InvalidArgumentError(f"data lacks {missing} (needed by {encoding})")
+
+    # pass 1, on an evenly spaced sample: feature and term standardisation
+    sample_rows = rows
+    if len(rows) > _STATS_ROWS:
+        sample_rows = np.unique(rows[np.linspace(0, len(rows) - 1, _STATS_ROWS).astype(int)])
+    xs = []
+    for chunk in _chunks(data, sample_rows, fields):
+        state, _, _ = top._states(chunk, chunk["object_prev"].astype(np.float64))
+        xs.append(encoding.features({k: v.astype(np.float64) for k, v in chunk.items()}, state))
+    x = np.concatenate(xs)
+    top.x_mean, std = x.mean(axis=0), x.std(axis=0)
+    top.x_std = np.where(std > 1e-8, std, 1.0)
+    t_sum = t_sq = 0.0
+    for a in range(0, len(x), _CHUNK):
+        t = _terms((x[a : a + _CHUNK] - top.x_mean) / top.x_std, top.degree, top._pairs)
+        t_sum, t_sq = t_sum + t.sum(axis=0), t_sq + (t * t).sum(axis=0)
+    top.t_mean = t_sum / len(x)
+    top.t_std = np.sqrt(np.maximum(t_sq / len(x) - top.t_mean**2, 0.0))
+    top.t_std = np.where(top.t_std > 1e-8, top.t_std, 1.0)
+    del x, xs
+
+    # pass 2, on every row: Z^T Z and Z^T y
+    width = 1 + n_terms(encoding.feature_dim, top.degree)
+    gram = np.zeros((width, width))
+    moment = np.zeros((width, encoding.target_dim))
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(rows), unit="row", unit_scale=True, desc="normal equations")
+    for chunk in _chunks(data, rows, fields):
+        chunk = {k: v.astype(np.float64) for k, v in chunk.items()}
+        state, palm_prev, palm = top._states(chunk, chunk["object_prev"])
+        target = encoding.targets(state, encoding.state(chunk["object"], palm))
+        for a in range(0, len(target), _CHUNK):
+            sub = {k: v[a : a + _CHUNK] for k, v in chunk.items()}
+            z = top._design(sub, state[a : a + _CHUNK]).astype(np.float32)
+            gram += scipy.linalg.blas.ssyrk(1.0, z, trans=1, lower=0)  # upper triangle
+            moment += z.T.astype(np.float64) @ target[a : a + _CHUNK]
+        if bar is not None:
+            bar.update(len(target))
+    if bar is not None:
+        bar.close()
+    gram = np.triu(gram) + np.triu(gram, 1).T
+    n = len(rows)
+    out = {}
+    for d in degrees:
+        w = 1 + n_terms(encoding.feature_dim, d)
+        est = RegressionEstimator(d, encoding.inputs, encoding.update, encoding.extras, ridge,
+                                  top.kinematics)  # fmt: skip
+        est.x_mean, est.x_std = top.x_mean, top.x_std
+        est.t_mean, est.t_std = top.t_mean[: w - 1], top.t_std[: w - 1]
+        penalty = ridge * n * np.eye(w)
+        penalty[0, 0] = 0.0  # no penalty on the bias
+        est.weights = scipy.linalg.solve(gram[:w, :w] + penalty, moment[:w], assume_a="pos")
+        out[d] = est
+    return out

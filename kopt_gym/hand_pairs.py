@@ -1,4 +1,4 @@
-"""On-disk dataset of (previous, next) hand-object pairs (HDF5, format ``kopt_gym.hand_pairs`` v1).
+"""On-disk dataset of (previous, next) hand-object pairs (HDF5, format ``kopt_gym.hand_pairs`` v2).
 
 One row is one simulator step of the Shadow hand holding an object: the 24 joint angles and the
 object's world pose before and after the step (the ordered pairs of the report's section 5.4,
@@ -13,13 +13,20 @@ path               shape       dtype    meaning
 ``/object``        (N, 7)      float64  object pose at t, world, m
 ``/episode``       (N,)        int64    episode id (rows of one episode are contiguous)
 ``/step``          (N,)        int32    step index t within the episode
+``/velocities_prev`` (N, 24)   float32  joint velocities at t-1, rad/s (optional, v2)
+``/velocities``    (N, 24)     float32  joint velocities at t, rad/s (optional, v2)
+``/targets``       (N, 20)     float32  actuator position targets in force from t-1 to t,
+                                        rad (optional, v2)
 =================  ==========  =======  ==================================================
+
+Format version 2 added the three optional proprioceptive arrays (:data:`EXTRA_FIELDS`); a file
+holds all of them or none. Version-1 files (without them) are still read.
 
 Joint angles are stored as float32 (resolution below 1e-6 rad for angles up to 4 rad, far finer
 than the simulator's joint noise); object poses stay float64 because the per-step pose change the
 network learns is a small difference of two large-ish numbers.
 
-Root attributes: ``format`` = "kopt_gym.hand_pairs", ``format_version`` = 1, ``env_id``,
+Root attributes: ``format`` = "kopt_gym.hand_pairs", ``format_version`` = 2, ``env_id``,
 ``env_kwargs`` (JSON), ``dt`` (s), ``seed``, ``created`` (ISO 8601), ``complete_rows`` and
 ``complete_episodes`` (how much of a partial file is usable on resume).
 
@@ -54,17 +61,25 @@ __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
     "N_JOINTS",
+    "N_ACTUATORS",
     "FIELDS",
+    "BASE_FIELDS",
+    "EXTRA_FIELDS",
+    "READABLE_VERSIONS",
     "PairMetadata",
     "PairWriter",
     "PairDataset",
     "partial_path",
     "shuffled_order",
+    "sequence_starts",
+    "sequence_batches",
 ]
 
 FORMAT = "kopt_gym.hand_pairs"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 N_JOINTS = 24
+N_ACTUATORS = 20
 # name -> (row shape, storage dtype)
 FIELDS: dict[str, tuple[tuple[int, ...], type]] = {
     "joints_prev": ((N_JOINTS,), np.float32),
@@ -73,7 +88,12 @@ FIELDS: dict[str, tuple[tuple[int, ...], type]] = {
     "object": ((7,), np.float64),
     "episode": ((), np.int64),
     "step": ((), np.int32),
+    "velocities_prev": ((N_JOINTS,), np.float32),
+    "velocities": ((N_JOINTS,), np.float32),
+    "targets": ((N_ACTUATORS,), np.float32),
 }
+EXTRA_FIELDS = ("velocities_prev", "velocities", "targets")  # optional, all or none
+BASE_FIELDS = tuple(k for k in FIELDS if k not in EXTRA_FIELDS)  # every file has these
 
 
 def partial_path(path: str | os.PathLike) -> Path:
@@ -141,19 +161,32 @@ def _check_format(f: h5py.File, bad) -> None:
     if a.get("format") != FORMAT:
         raise bad(f"has format attribute {a.get('format')!r}, not {FORMAT!r}")
     version = a.get("format_version")
-    if np.ndim(version) != 0 or version != FORMAT_VERSION:
+    if np.ndim(version) != 0 or version not in READABLE_VERSIONS:
         raise bad(
             f"has format_version {version} but this kopt_gym reads only "
-            f"format_version {FORMAT_VERSION}"
+            f"format_versions {READABLE_VERSIONS}"
         )
+
+
+def _stored_fields(f: h5py.File, bad) -> tuple[str, ...]:
+    """The fields a file holds: every base field, and the extras all or none."""
+    missing = [k for k in BASE_FIELDS if k not in f or not isinstance(f[k], h5py.Dataset)]
+    if missing:
+        raise bad(f"lacks datasets {missing}")
+    extras = [k for k in EXTRA_FIELDS if k in f]
+    if extras and len(extras) != len(EXTRA_FIELDS):
+        raise bad(f"holds only some of the optional arrays {EXTRA_FIELDS}: {extras}")
+    return (*BASE_FIELDS, *extras)
 
 
 class PairWriter:
     """Append pairs to a new dataset; ``path`` appears only when the ``with`` block succeeds.
 
     Use ``append`` with ``(B, ...)`` arrays of one episode (any number of calls), then
-    ``end_episode()``. On an exception the partial file :func:`partial_path` is kept (with every
-    complete episode written); ``PairWriter(path, metadata, resume=True)`` reopens it,
+    ``end_episode()``. ``extras`` names the optional arrays stored (:data:`EXTRA_FIELDS`, all
+    by default, or ``()`` for pairs of joint angles and poses only); ``append`` then needs them.
+    On an exception the partial file :func:`partial_path` is kept (with every complete episode
+    written); ``PairWriter(path, metadata, resume=True)`` reopens it,
     drops rows after the last complete episode and continues. ``completed_episodes`` and
     ``completed_rows`` say where a collector should resume; without a partial file ``resume=True``
     starts a new one.
@@ -167,7 +200,13 @@ class PairWriter:
         *,
         resume: bool = False,
         compression: str | None = "lzf",
+        extras: tuple[str, ...] = EXTRA_FIELDS,
     ) -> None:
+        extras = tuple(extras)
+        if extras not in ((), EXTRA_FIELDS):
+            raise InvalidArgumentError(
+                f"extras={extras}; pass {EXTRA_FIELDS} (the default) or () (none)"
+            )
         if not isinstance(metadata, PairMetadata):
             raise InvalidArgumentError(
                 f"metadata is {type(metadata).__name__}; pass a kopt_gym.hand_pairs.PairMetadata"
@@ -181,13 +220,17 @@ class PairWriter:
         self._chunk = int(chunk_rows)
         self._resume = bool(resume)
         self._compression = compression
+        self.fields = (*BASE_FIELDS, *extras)
         self._file: h5py.File | None = None
-        self._buf = {k: np.empty((self._chunk, *s), dtype=d) for k, (s, d) in FIELDS.items()}
+        self._buf = self._buffers()
         self._nbuf = 0  # rows in the buffer
         self._n = 0  # rows in the file
         self.completed_rows = 0
         self.completed_episodes = 0
         self._ends: list[tuple[int, int]] = []  # (rows, episodes) ended but not yet on disk
+
+    def _buffers(self) -> dict[str, np.ndarray]:
+        return {k: np.empty((self._chunk, *FIELDS[k][0]), FIELDS[k][1]) for k in self.fields}
 
     # -- opening -----------------------------------------------------------------------------
 
@@ -210,7 +253,8 @@ class PairWriter:
             complete_episodes=0,
             **self.metadata.attrs(),
         )
-        for name, (shape, dtype) in FIELDS.items():
+        for name in self.fields:
+            shape, dtype = FIELDS[name]
             f.create_dataset(
                 name,
                 shape=(0, *shape),
@@ -237,9 +281,14 @@ class PairWriter:
             raise bad(f"cannot be reopened ({e}): the interrupted run corrupted it") from e
         try:
             _check_format(f, bad)
-            missing = [k for k in FIELDS if k not in f]
-            if missing:
-                raise bad(f"lacks {missing}")
+            stored = _stored_fields(f, bad)
+            if f.attrs["format_version"] != FORMAT_VERSION or stored != self.fields:
+                raise InvalidArgumentError(
+                    f"resume=True but {self.partial} holds format_version "
+                    f"{f.attrs['format_version']} with arrays {stored}, not version "
+                    f"{FORMAT_VERSION} with {self.fields}; pass the same extras or delete the "
+                    "partial file"
+                )
             old = dict(PairMetadata.from_attrs(f.attrs).attrs())
             new = self.metadata.attrs()
             old.pop("created"), new.pop("created")
@@ -249,12 +298,12 @@ class PairWriter:
                     f"{new}; pass the same metadata or delete the partial file"
                 )
             rows = int(f.attrs["complete_rows"])
-            if any(len(f[k]) < rows for k in FIELDS):
+            if any(len(f[k]) < rows for k in self.fields):
                 raise bad(f"has fewer rows than its recorded complete_rows={rows}")
-            for k in FIELDS:
+            for k in self.fields:
                 f[k].resize(rows, axis=0)  # drop a half-written episode
             self._chunk = int(f["episode"].chunks[0])
-            self._buf = {k: np.empty((self._chunk, *s), dtype=d) for k, (s, d) in FIELDS.items()}
+            self._buf = self._buffers()
         except BaseException:
             f.close()
             raise
@@ -273,13 +322,27 @@ class PairWriter:
         object: np.ndarray,
         episode: int | np.ndarray,
         step: np.ndarray,
+        velocities_prev: np.ndarray | None = None,
+        velocities: np.ndarray | None = None,
+        targets: np.ndarray | None = None,
     ) -> None:
         """Append ``B`` rows: joints ``(B, 24)`` rad, object poses ``(B, 7)`` world m,
-        ``episode`` an int or ``(B,)``, ``step`` ``(B,)``."""
+        ``episode`` an int or ``(B,)``, ``step`` ``(B,)``; with the writer's ``extras``, joint
+        velocities ``(B, 24)`` rad/s and actuator targets ``(B, 20)`` rad."""
         if self._file is None:
             raise RuntimeError("PairWriter is not open; use `with PairWriter(...) as writer`")
         arrays = {"joints_prev": joints_prev, "joints": joints, "object_prev": object_prev}
         arrays["object"] = object
+        given = {"velocities_prev": velocities_prev, "velocities": velocities, "targets": targets}
+        for k, v in given.items():
+            if (v is not None) != (k in self.fields):
+                raise InvalidArgumentError(
+                    f"append(): {k} is {'missing' if v is None else 'given'} but this writer "
+                    f"stores {self.fields}; pass every one of {EXTRA_FIELDS} or create the "
+                    "writer with extras=()"
+                )
+            if v is not None:
+                arrays[k] = v
         arrays = {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
         b = len(arrays["joints"]) if arrays["joints"].ndim == 2 else -1
         for k, v in arrays.items():
@@ -287,7 +350,7 @@ class PairWriter:
             if v.shape != want or b < 0:
                 raise InvalidArgumentError(
                     f"append(): {k} has shape {v.shape}; pass ({b if b >= 0 else 'B'}, "
-                    f"{FIELDS[k][0][0]}) like joints"
+                    f"{FIELDS[k][0][0]}) rows like joints"
                 )
             if not np.isfinite(v).all():
                 raise InvalidArgumentError(f"append(): {k} contains NaN or inf")
@@ -315,7 +378,7 @@ class PairWriter:
         if m <= 0:
             return
         f, n = self._file, self._n
-        for k in FIELDS:
+        for k in self.fields:
             f[k].resize(n + m, axis=0)
             f[k][n:] = self._buf[k][:m]
             self._buf[k][: self._nbuf - m] = self._buf[k][m : self._nbuf]
@@ -399,6 +462,61 @@ def shuffled_order(
     return order
 
 
+def sequence_starts(
+    episode: np.ndarray, step: np.ndarray, rows: np.ndarray, length: int
+) -> np.ndarray:
+    """Sorted rows ``r`` of ``rows`` that start a run of ``length`` consecutive steps of one
+    episode, ``r .. r + length - 1``, all in ``rows`` (``episode`` and ``step`` of every row)."""
+    if length < 1:
+        raise InvalidArgumentError(f"length={length}; pass an int >= 1")
+    rows = np.unique(np.asarray(rows, dtype=np.int64))
+    if length == 1 or len(rows) == 0:
+        return rows
+    last = rows + (length - 1)
+    ok = last < len(episode)
+    r, last = rows[ok], last[ok]
+    ok = (episode[last] == episode[r]) & (step[last] - step[r] == length - 1)
+    r, last = r[ok], last[ok]
+    # every row of the run in `rows`: count members of `rows` inside [r, last]
+    inside = np.searchsorted(rows, last, side="right") - np.searchsorted(rows, r)
+    return r[inside == length]
+
+
+def sequence_batches(
+    read,
+    starts: np.ndarray,
+    length: int,
+    batch_size: int,
+    block_rows: int,
+    window_blocks: int,
+    rng: np.random.Generator,
+    start: int = 0,
+) -> Iterator[dict[str, np.ndarray]]:
+    """One shuffled epoch of ``(B, length, ...)`` batches of consecutive rows.
+
+    The start rows are put in :func:`shuffled_order`; positions are cut into windows of
+    ``window_blocks * block_rows`` (rounded down to whole batches), each window's rows are read
+    at once with ``read(sorted_rows) -> {field: (n, ...)}``, and its batches are gathered from
+    them (the last batch of the epoch may be smaller). So batch ``k`` depends only on the
+    order, ``start`` skips the first ``start`` batches without reading them (exact resume), and
+    memory holds about one window.
+    """
+    if batch_size < 1:
+        raise InvalidArgumentError(f"batch_size={batch_size}; pass an int >= 1")
+    order = shuffled_order(starts, block_rows, window_blocks, rng)
+    window = max(batch_size, (block_rows * window_blocks // batch_size) * batch_size)
+    offsets = np.arange(length)
+    first = start * batch_size
+    for w0 in range((first // window) * window, len(order), window):
+        lo = max(w0, first)
+        chunk = order[lo : w0 + window]  # (n,) start rows
+        uniq = np.unique((chunk[:, None] + offsets).ravel())
+        data = read(uniq)
+        for a in range(0, len(chunk), batch_size):
+            idx = np.searchsorted(uniq, chunk[a : a + batch_size, None] + offsets)  # (B, L)
+            yield {k: v[idx] for k, v in data.items()}
+
+
 class PairDataset:
     """Lazy read-only view of a pair file; arrays are read only when asked for."""
 
@@ -422,6 +540,7 @@ class PairDataset:
                 f"and re-create it {_how_to_create(self.path)}"
             ) from e
         self._episode: np.ndarray | None = None
+        self._step: np.ndarray | None = None
         try:
             self._validate()
         except BaseException:
@@ -445,11 +564,10 @@ class PairDataset:
             self.metadata = PairMetadata.from_attrs(f.attrs)
         except (KeyError, ValueError, TypeError, InvalidArgumentError) as e:
             raise self._bad(f"has missing or malformed metadata attributes ({e!r})") from e
-        missing = [k for k in FIELDS if k not in f or not isinstance(f[k], h5py.Dataset)]
-        if missing:
-            raise self._bad(f"lacks datasets {missing}")
+        self.fields = _stored_fields(f, self._bad)
+        self.format_version = int(f.attrs["format_version"])
         n = len(f["episode"])
-        bad = [k for k, (s, _) in FIELDS.items() if f[k].shape != (n, *s)]
+        bad = [k for k in self.fields if f[k].shape != (n, *FIELDS[k][0])]
         if bad:
             raise self._bad(f"has arrays {bad} whose shapes disagree with {n} rows")
         self._n = n
@@ -478,6 +596,11 @@ class PairDataset:
     def __repr__(self) -> str:
         state = "closed" if self._file is None else f"{self._n} rows"
         return f"PairDataset({str(self.path)!r}, {state})"
+
+    @property
+    def has_extras(self) -> bool:
+        """Whether the file holds joint velocities and actuator targets (:data:`EXTRA_FIELDS`)."""
+        return EXTRA_FIELDS[0] in self.fields
 
     @property
     def episode_ids(self) -> np.ndarray:
@@ -519,16 +642,26 @@ class PairDataset:
                 f"(checksum mismatch or truncation); re-create it {_how_to_create(self.path)}"
             ) from e
 
-    def read(self, rows: slice | np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """Arrays of the given rows (all if None), in the given order.
+    def read(
+        self, rows: slice | np.ndarray | None = None, fields: tuple[str, ...] | None = None
+    ) -> dict[str, np.ndarray]:
+        """Arrays of the given rows (all if None), in the given order: ``fields`` (default
+        every stored field).
 
         Index arrays are read chunk by chunk (one contiguous slice per storage block touched),
         which is far faster than HDF5 point selection.
         """
+        names = self.fields if fields is None else tuple(fields)
+        unknown = [k for k in names if k not in self.fields]
+        if unknown:
+            hint = " (a format-1 file: re-collect it)" if set(unknown) & set(EXTRA_FIELDS) else ""
+            raise InvalidArgumentError(
+                f"pair dataset {self.path} has no {unknown}{hint}; it holds {self.fields}"
+            )
         if rows is None:
             rows = slice(0, self._n)
         if isinstance(rows, slice):
-            return {k: self._read_field(k, rows) for k in FIELDS}
+            return {k: self._read_field(k, rows) for k in names}
         rows = np.asarray(rows)
         if rows.ndim != 1 or (rows.size and rows.dtype.kind not in "iu"):
             raise InvalidArgumentError(f"rows must be a slice or a 1-D int array, got {rows.shape}")
@@ -540,13 +673,44 @@ class PairDataset:
         starts = np.flatnonzero(np.r_[True, blocks[1:] != blocks[:-1]]) if uniq.size else []
         bounds = list(starts) + [len(uniq)]
         out = {}
-        for k, (shape, dtype) in FIELDS.items():
+        for k in names:
+            shape, dtype = FIELDS[k]
             vals = np.empty((len(uniq), *shape), dtype=dtype)
             for a, b in zip(bounds[:-1], bounds[1:], strict=True):
                 lo, hi = uniq[a], uniq[b - 1] + 1
                 vals[a:b] = self._read_field(k, slice(lo, hi))[uniq[a:b] - lo]
             out[k] = vals[inverse]
         return out
+
+    def sequences(
+        self,
+        rows: np.ndarray,
+        length: int,
+        batch_size: int,
+        rng: np.random.Generator,
+        *,
+        window_blocks: int = 4,
+        start: int = 0,
+        fields: tuple[str, ...] | None = None,
+    ) -> Iterator[dict[str, np.ndarray]]:
+        """One shuffled epoch of ``(B, length, ...)`` batches of ``length`` consecutive steps of
+        one episode from ``rows`` (:func:`sequence_batches`), reading ``fields`` (all stored
+        fields by default) one window at a time."""
+        starts = sequence_starts(self.episode_ids, self.steps, rows, length)
+        names = self.fields if fields is None else tuple(fields)
+
+        def read(r: np.ndarray) -> dict[str, np.ndarray]:
+            return self.read(r, fields=names)
+
+        yield from sequence_batches(read, starts, length, batch_size, self.block_rows,
+                                    window_blocks, rng, start)  # fmt: skip
+
+    @property
+    def steps(self) -> np.ndarray:
+        """(N,) int32 step index of every row (read once, then cached)."""
+        if self._step is None:
+            self._step = self._read_field("step", slice(0, self._n))
+        return self._step
 
     def batches(
         self,

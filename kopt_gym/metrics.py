@@ -6,6 +6,8 @@ axis: ``(..., T, 7)``. Errors are returned per step ``(..., T)`` or averaged ove
 * :func:`pose_l1_error` is the paper's error, eq. (10): the time mean of the L1 distance
   between 7-D pose vectors (it mixes metres and quaternion units, as in the paper).
 * :func:`position_error_mm`, :func:`rotation_error_deg`: Euclidean (mm) and geodesic (deg).
+* :func:`symmetric_rotation_error_deg`: the angle between a rotationally symmetric object's
+  symmetry axes (deg), the rotation error that ignores spins the shape cannot show.
 * :func:`adds_mm` / :func:`add_mm`: ADD-S and ADD over the object's surface points (mm).
 * :func:`error_vs_horizon` and :func:`plot_error_vs_horizon`: error against prediction horizon.
 * :func:`penetration_per_frame`: finger-object and object-table penetration depths (mm).
@@ -31,6 +33,7 @@ __all__ = [
     "pose_l1_error",
     "position_error_mm",
     "rotation_error_deg",
+    "symmetric_rotation_error_deg",
     "adds_mm",
     "add_mm",
     "HorizonCurve",
@@ -106,6 +109,33 @@ def rotation_error_deg(reference: np.ndarray, predicted: np.ndarray) -> np.ndarr
     """Geodesic rotation error in degrees, in [0, 180], ``(..., 7) -> (...)``."""
     ref, pred = _pose_pair(reference, predicted, need_time=False)
     return np.degrees(geometry.rotation_error(ref, pred))
+
+
+def symmetric_rotation_error_deg(
+    reference: np.ndarray,
+    predicted: np.ndarray,
+    axis: Sequence[float] | None,
+    head_tail: bool = True,
+) -> np.ndarray:
+    """Rotation error of an object symmetric about ``axis`` (its body frame), deg,
+    ``(..., 7) -> (...)``: the angle between the axis under both poses, in [0, 90] when the
+    shape is also symmetric end to end (``head_tail``, e.g. an ellipsoid or a capsule), else
+    [0, 180]. A spin about the axis costs nothing, as in BOP's symmetry-aware pose errors
+    (MSSD, ADD-S). ``axis=None`` (no symmetry) gives :func:`rotation_error_deg`.
+    """
+    if axis is None:
+        return rotation_error_deg(reference, predicted)
+    ref, pred = _pose_pair(reference, predicted, need_time=False)
+    e = np.asarray(axis, dtype=float)
+    if e.shape != (3,) or not np.linalg.norm(e) > 0:
+        raise InvalidArgumentError(f"axis must be a non-zero 3-vector, got {axis!r}")
+    e = e / np.linalg.norm(e)
+    a = geometry.as_rotation(ref[..., :4]).apply(e)  # (F, 3) world axis under each pose
+    b = geometry.as_rotation(pred[..., :4]).apply(e)
+    cos = np.sum(a * b, axis=-1)
+    sin = np.linalg.norm(np.cross(a, b), axis=-1)
+    angle = np.degrees(np.arctan2(sin, np.abs(cos) if head_tail else cos))
+    return angle.reshape(ref.shape[:-1])
 
 
 def _surface(points) -> np.ndarray:

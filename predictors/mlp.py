@@ -1,30 +1,47 @@
-"""MLP that tracks an object from the Shadow hand's joint angles (report, sections 3-6).
+"""MLP that tracks an object in the hand from proprioception alone (report, sections 3-6).
 
 The network learns eq. (1), ``Δp_obj^{t-1:t} = f(Δp_man^{t-1:t}, p_man^{t-1}, p_obj^{t-1})``:
-its 55 inputs are the joint-angle change (24, rad), the previous joint angles (24, rad) and the
-previous object pose (7, ``[qw qx qy qz x y z]``, world frame, m); two hidden layers of 500 tanh
-units; 7 linear outputs, the object pose change (section 5.1). Inputs and targets are
-standardised with the training data's mean and std, which are stored with the model.
+inputs are the joint-angle change (24, rad), the previous joint angles (24, rad), the previous
+object pose and optional extras; two hidden layers of 500 tanh units; linear outputs, the pose
+change (section 5.1). How the pose enters and leaves is an
+:class:`predictors.hand_encoding.Encoding`: the report's world 7-vector with the additive
+update eq. (3) (``inputs="world", update="add"``, the defaults), or the palm frame with a
+continuous 6-D rotation and a rotation-vector update (``inputs="palm", update="rotvec"``),
+optionally with joint velocities and actuator targets. Inputs and targets are standardised
+with training statistics stored with the model.
 
-Two pose updates (``update=``):
+Training (Adam, lr 1e-3, ``batch_size`` sequences per iteration):
 
-* ``"add"``: the report's eq. (3), ``p^t = p^{t-1} + Δp`` on the 7-D vector, then the quaternion
-  is renormalised. The target is ``p^t - p^{t-1}`` with ``q^t`` first flipped to ``q^{t-1}``'s
-  hemisphere.
-* ``"se3"``: the target is the body-frame pose change ``T^{X_{t-1},X_t}``
-  (:func:`kopt_gym.geometry.pose_change`), applied by composition with a renormalised
-  quaternion; unlike "add" it does not depend on where the object is in the world.
+* ``unroll=1``, ``noise=(0, 0)``: the report's one-step training on true previous poses
+  (teacher forcing). At test time the network is fed its own estimates, which drift off the
+  training distribution (exposure bias).
+* ``noise=(metres, radians)``: noise injection. The previous pose of every training row is
+  perturbed by a random pose error (isotropic, per-row scale ``U(0, 1)`` times the given
+  maxima) and the target is recomputed from the perturbed pose, so the network learns to
+  move a drifted estimate back towards the truth (as in Sanchez-Gonzalez et al. 2020).
+* ``unroll=k``: multi-step training. Each sequence of k consecutive steps starts from the true
+  (optionally noisy) pose and feeds the network its own estimates, differentiably through the
+  pose update; the loss is the mean over all k steps (backpropagation through time).
 
-The previous object pose is made canonical (``qw >= 0``) before it enters the network, so q and
--q give the same input. Training minimises :func:`smooth_l1` (section 5.2, sigma = 0.3) of the
-standardised residual with Adam (batch 128, lr 1e-3). Because targets are standardised, sigma =
-0.3 puts the L1 branch beyond 11 standard deviations: the loss is quadratic for almost all rows
-and linear only on outliers, which is what keeps gradients bounded.
+Loss (``loss=``): ``"smooth_l1"`` is the report's (section 5.2) on every standardised output;
+``"geodesic"`` is smooth-L1 on the standardised position change plus smooth-L1 of the geodesic
+angle between the estimated and the true orientation, in units of the training data's RMS
+rotation per step. ``sigma`` sets the smooth-L1 transition: a number is the report's sigma
+(quadratic below ``|r| = 1 / sigma^2`` standard deviations; the report's 0.3 puts that at 11
+standard deviations, where almost no residual reaches, so it is effectively L2);
+``"auto"`` sets the transition per output to Huber's 95 %-efficiency constant 1.345 times the
+residuals' robust scale (1.4826 x the median absolute residual, re-estimated every iteration and
+smoothed with an EMA of 0.99): the loss turns linear exactly where residuals become outliers,
+as the model improves.
 
-Batches follow :func:`kopt_gym.hand_pairs.shuffled_order` with one generator per epoch seeded by
-``(seed, epoch)``, so the batch of iteration ``i`` depends only on ``seed`` and ``i``: training
-is deterministic on CPU and a run resumed from a checkpoint is bit-identical to an
-uninterrupted one.
+Batches follow :func:`kopt_gym.hand_pairs.sequence_batches` with one generator per epoch seeded
+by ``(seed, epoch)`` and noise seeded by ``(seed, iteration)``, so the batch of iteration ``i``
+depends only on ``seed`` and ``i``: training is deterministic on CPU and a resumed run is
+bit-identical to an uninterrupted one.
+
+Inference runs on numpy (no torch, no scipy ``Rotation`` in the loop): batched for many hands,
+and for one hand a path on MuJoCo's own pose functions (``mju_mulPose`` etc.), which costs a
+few microseconds where numpy's per-call overhead would dominate.
 """
 
 from __future__ import annotations
@@ -34,85 +51,115 @@ import os
 import time
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
+import mujoco
 import numpy as np
 import torch
 from torch import nn
 
-from kopt_gym import geometry
+from kopt_gym import quaternion as Q
 from kopt_gym.errors import CheckpointError, InvalidArgumentError
-from kopt_gym.hand_pairs import N_JOINTS, PairDataset, shuffled_order
+from kopt_gym.hand_kinematics import PalmKinematics, shadow_palm
+from kopt_gym.hand_pairs import (
+    BASE_FIELDS,
+    N_JOINTS,
+    PairDataset,
+    sequence_batches,
+    sequence_starts,
+)
 from kopt_gym.io import atomic_path
-from predictors.base import MotionPredictor
 from predictors.checkpoint import check_header
+from predictors.hand_encoding import Encoding
+from predictors.pose_estimator import HandReading, InHandEstimator
 
 __all__ = [
     "INPUT_DIM",
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
+    "LOSSES",
     "MLPPredictor",
     "smooth_l1",
+    "huber_beta",
     "features",
     "targets",
     "apply_update",
 ]
 
-INPUT_DIM = 2 * N_JOINTS + 7  # 55
+INPUT_DIM = 2 * N_JOINTS + 7  # 55: the report's input
 CHECKPOINT_FORMAT = "kopt_gym.torch_checkpoint"
 CHECKPOINT_KIND = "mlp"
-CHECKPOINT_VERSION = 1
-_UPDATES = ("add", "se3")
+CHECKPOINT_VERSION = 2
+LOSSES = ("smooth_l1", "geodesic")
+HUBER_K = 1.345  # Huber's tuning constant: 95 % efficiency at the normal
+MAD_TO_SIGMA = 1.4826  # median |r| of a zero-mean normal times this is its sigma
+BETA_DECAY = 0.99
 _DEFAULT_BLOCK_ROWS = 65536  # shuffle block of in-memory arrays (PairWriter's default chunk)
 _EVAL_CHUNK = 8192
+_STATS_ROWS = 1_000_000  # rows the normalisation is estimated from (evenly spaced)
+_SIXD = np.array([0, 3, 6, 1, 4, 7])  # row-major 3x3 -> the first two columns
 
 
-def smooth_l1(x: torch.Tensor, sigma: float = 0.3) -> torch.Tensor:
+def smooth_l1(x: torch.Tensor, sigma: float = 0.3, beta=None) -> torch.Tensor:
     """Generic smooth L1 loss (Girshick's form cited as [8] in section 5.2), mean over elements.
 
     ``0.5 (sigma x)^2`` where ``|x| < 1 / sigma^2``, else ``|x| - 0.5 / sigma^2``. Both branches
     equal ``0.5 / sigma^2`` and have slope 1 at the threshold, so the loss is C^1; sigma = 1 is
-    eq. (2).
+    eq. (2). ``beta`` (a number or a tensor broadcast against ``x``, e.g. one per column) gives
+    the threshold ``1 / sigma^2`` directly instead.
     """
-    if not sigma > 0:
-        raise InvalidArgumentError(f"sigma={sigma}; pass a positive number")
-    s2 = sigma * sigma
+    if beta is None:
+        if not sigma > 0:
+            raise InvalidArgumentError(f"sigma={sigma}; pass a positive number")
+        beta = 1.0 / (sigma * sigma)
     ax = x.abs()
-    return torch.where(ax < 1.0 / s2, 0.5 * s2 * x * x, ax - 0.5 / s2).mean()
+    return torch.where(ax < beta, 0.5 * x * x / beta, ax - 0.5 * beta).mean()
+
+
+def huber_beta(residuals: torch.Tensor) -> torch.Tensor:
+    """Per-column smooth-L1 threshold ``1.345 * 1.4826 * median |r|`` of ``(N, C)`` residuals."""
+    return HUBER_K * MAD_TO_SIGMA * residuals.detach().abs().median(dim=0).values
+
+
+# -- the report's 55-D encoding as plain functions (eq. (1) inputs, eq. (3) update) -----------
+
+_REPORT = {u: Encoding("world", u) for u in ("add", "se3")}
+
+
+def _report(update: str) -> Encoding:
+    if update not in _REPORT:
+        raise InvalidArgumentError(f"update={update!r}; use 'add' or 'se3'")
+    return _REPORT[update]
 
 
 def features(joints_prev: np.ndarray, joints: np.ndarray, object_prev: np.ndarray) -> np.ndarray:
     """Eq. (1) inputs ``(B, 55)``: joint change, previous joints (rad), canonical previous pose."""
-    joints_prev = np.asarray(joints_prev, dtype=np.float64)
-    joints = np.asarray(joints, dtype=np.float64)
-    prev = geometry.canonical(object_prev)
-    return np.concatenate([joints - joints_prev, joints_prev, prev], axis=-1)
+    pairs = {"joints_prev": np.asarray(joints_prev, float), "joints": np.asarray(joints, float)}
+    return _REPORT["add"].features(pairs, np.asarray(object_prev, float))
 
 
 def targets(object_prev: np.ndarray, obj: np.ndarray, update: str) -> np.ndarray:
-    """Training targets ``(B, 7)``: the pose change the network predicts for ``update``."""
-    prev = geometry.canonical(object_prev)
-    if update == "add":
-        return geometry.align_quaternion_sign(obj, prev) - prev
-    return geometry.canonical(geometry.pose_change(prev, obj))
+    """Training targets ``(B, 7)`` of the world encodings (``"add"``, ``"se3"``)."""
+    prev, obj = np.asarray(object_prev, float), np.asarray(obj, float)
+    return _report(update).targets(prev, obj)
 
 
 def apply_update(object_prev: np.ndarray, delta: np.ndarray, update: str) -> np.ndarray:
-    """Next object poses ``(B, 7)`` from previous poses and predicted changes."""
-    prev = geometry.canonical(object_prev)
-    delta = np.asarray(delta, dtype=np.float64)
-    if update == "add":
-        return geometry.normalize(prev + delta)  # eq. (3), quaternion renormalised
-    return geometry.compose(prev, geometry.normalize(delta))
+    """Next object poses ``(B, 7)`` from previous poses and predicted changes (world updates)."""
+    prev, delta = np.asarray(object_prev, float), np.asarray(delta, float)
+    return _report(update).apply(prev, delta)
 
 
-def _network(hidden: tuple[int, ...]) -> nn.Sequential:
+# -- data --------------------------------------------------------------------------------------
+
+
+def _network(inputs: int, hidden: tuple[int, ...], outputs: int) -> nn.Sequential:
     layers: list[nn.Module] = []
-    width = INPUT_DIM
+    width = inputs
     for h in hidden:
         layers += [nn.Linear(width, h), nn.Tanh()]
         width = h
-    layers.append(nn.Linear(width, 7))
+    layers.append(nn.Linear(width, outputs))
     return nn.Sequential(*layers)
 
 
@@ -125,36 +172,34 @@ def _resolve_device(device: str) -> torch.device:
         raise InvalidArgumentError(f"device={device!r}; use 'auto', 'cpu' or 'cuda'") from e
 
 
-def _check_width(name: str, value: Any, width: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim != 2 or arr.shape[1] != width:
-        raise InvalidArgumentError(
-            f"{name} must have shape (B, {width}), got {arr.shape}: expected {width} columns"
-        )
-    if not np.isfinite(arr).all():
-        raise InvalidArgumentError(f"{name} contains NaN or inf")
-    return arr
-
-
 _Data = PairDataset | Mapping[str, np.ndarray]
 
 
 class _Source:
-    """Training rows, either in memory or read from a PairDataset batch by batch."""
+    """Training rows, either in memory or read from a PairDataset window by window."""
 
-    def __init__(self, data: _Data, rows: np.ndarray | None, in_memory_rows: int) -> None:
+    def __init__(
+        self,
+        data: _Data,
+        rows: np.ndarray | None,
+        in_memory_rows: int,
+        fields: tuple[str, ...],
+        encoding: Encoding | None = None,
+        kinematics: PalmKinematics | None = None,
+    ) -> None:
+        self.fields, self.encoding, self.kinematics = fields, encoding, kinematics
         if isinstance(data, PairDataset):
+            missing = [k for k in fields if k not in data.fields]
             n_all, self.block_rows = len(data), data.block_rows
         else:
-            missing = [
-                k for k in ("joints_prev", "joints", "object_prev", "object") if k not in data
-            ]
-            if missing:
-                raise InvalidArgumentError(
-                    f"data lacks arrays {missing}; pass a PairDataset or a dict with joints_prev "
-                    "(N, 24), joints (N, 24), object_prev (N, 7) and object (N, 7)"
-                )
-            n_all, self.block_rows = len(data["joints"]), _DEFAULT_BLOCK_ROWS
+            missing = [k for k in (*fields, "episode", "step") if k not in data]
+            n_all = len(data["joints"]) if "joints" in data else 0
+            self.block_rows = _DEFAULT_BLOCK_ROWS
+        if missing:
+            raise InvalidArgumentError(
+                f"data lacks {missing}; pass a PairDataset (format 2 has joint velocities and "
+                f"actuator targets) or a dict with {list(fields) + ['episode', 'step']}"
+            )
         rows = np.arange(n_all) if rows is None else np.asarray(rows, dtype=np.int64)
         self.rows = np.unique(rows)
         if len(self.rows) == 0:
@@ -162,79 +207,97 @@ class _Source:
         if self.rows[0] < 0 or self.rows[-1] >= n_all:
             raise InvalidArgumentError(f"rows out of range for data of {n_all} rows")
         self.dataset: PairDataset | None = None
-        self.arrays: dict[str, np.ndarray] | None = None
-        if isinstance(data, PairDataset) and len(self.rows) > in_memory_rows:
-            self.dataset = data
-        elif isinstance(data, PairDataset):
-            self.arrays = data.read(self.rows)
+        if isinstance(data, PairDataset):
+            self.episode, self.step = data.episode_ids, data.steps
+            if len(self.rows) > in_memory_rows:
+                self.dataset = data
+                return
+            arrays = data.read(self.rows, fields=fields)
         else:
-            arrays = {
-                "joints_prev": _check_width("joints_prev", data["joints_prev"], N_JOINTS),
-                "joints": _check_width("joints", data["joints"], N_JOINTS),
-                "object_prev": _check_width("object_prev", data["object_prev"], 7),
-                "object": _check_width("object", data["object"], 7),
-            }
-            lengths = {len(v) for v in arrays.values()}
-            if len(lengths) != 1:
-                raise InvalidArgumentError(f"data arrays have different lengths {lengths}")
-            self.arrays = {k: v[self.rows] for k, v in arrays.items()}
+            arrays = {}
+            for k in fields:
+                arr = np.asarray(data[k])
+                if arr.ndim < 1 or len(arr) != n_all:
+                    raise InvalidArgumentError(f"data[{k!r}] has {len(arr)} rows, not {n_all}")
+                if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+                    raise InvalidArgumentError(f"data[{k!r}] contains NaN or inf")
+                arrays[k] = arr[self.rows]
+            self.episode, self.step = np.asarray(data["episode"]), np.asarray(data["step"])
+        self.arrays = arrays
 
     def __len__(self) -> int:
         return len(self.rows)
 
-    def chunks(self, size: int = 65536) -> Iterator[dict[str, np.ndarray]]:
-        """All rows in storage order, ``size`` at a time (for statistics and evaluation)."""
-        for a in range(0, len(self.rows), size):
-            if self.arrays is not None:
-                yield {k: v[a : a + size] for k, v in self.arrays.items()}
-            else:
-                yield self.dataset.read(self.rows[a : a + size])
-
-    def epoch(
-        self, seed: int, epoch: int, batch_size: int, window_blocks: int, start: int
-    ) -> Iterator[dict[str, np.ndarray]]:
-        rng = np.random.default_rng([seed, epoch])
+    def _read(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """Rows with the object poses in the encoding's frame added (``state_prev``,
+        ``state``), computed here in float64 once per window rather than per batch."""
         if self.dataset is not None:
-            yield from self.dataset.batches(
-                self.rows, batch_size, rng, window_blocks=window_blocks, start=start
-            )
-            return
-        order = shuffled_order(self.rows, self.block_rows, window_blocks, rng)
-        pos = np.searchsorted(self.rows, order)  # global row id -> position in self.arrays
-        for a in range(start * batch_size, len(pos), batch_size):
-            idx = pos[a : a + batch_size]
-            yield {k: v[idx] for k, v in self.arrays.items()}
+            out = self.dataset.read(rows, fields=self.fields)
+        else:
+            pos = np.searchsorted(self.rows, rows)  # global row id -> position in self.arrays
+            out = {k: v[pos] for k, v in self.arrays.items()}
+        if self.encoding is not None:
+            enc, kin = self.encoding, self.kinematics
+            for side, j in (("state_prev", "joints_prev"), ("state", "joints")):
+                pose = out["object" + side[5:]].astype(np.float64)
+                palm = kin.poses(out[j].astype(np.float64)) if enc.inputs == "palm" else None
+                out[side] = enc.state(pose, palm)
+        return out
+
+    def sample(self, limit: int) -> dict[str, np.ndarray]:
+        """At most ``limit`` rows, evenly spaced (for statistics)."""
+        take = self.rows
+        if len(take) > limit:
+            take = take[np.linspace(0, len(take) - 1, limit).round().astype(np.int64)]
+        return self._read(np.unique(take))
+
+    def starts(self, length: int) -> np.ndarray:
+        return sequence_starts(self.episode, self.step, self.rows, length)
+
+    def sequences(
+        self, starts: np.ndarray, length: int, batch_size: int, rng, window_blocks: int, start: int
+    ) -> Iterator[dict[str, np.ndarray]]:
+        yield from sequence_batches(self._read, starts, length, batch_size, self.block_rows,
+                                    window_blocks, rng, start)  # fmt: skip
 
 
-class MLPPredictor(MotionPredictor):
-    """Object-pose tracker from joint angles: a 55-500-500-7 tanh MLP (report, section 5.1).
-
-    Unlike the push predictors it learns from hand pairs (:class:`PairDataset` or arrays), not
-    push trajectories, and the manipulator state is the ``(24,)`` joint-angle vector (rad):
-    ``reset(object_start (2, 7), joints_start (2, 24))``, ``predict(joints_next (24,))``,
-    ``rollout(object_start (2, 7), joints (T, 24))``. Weights are float32 on ``device``.
+class MLPPredictor(InHandEstimator):
+    """In-hand object tracker: a tanh MLP on an :class:`Encoding` (report, section 5.1).
 
     Args:
-        update: "add" (eq. (3)) or "se3" (body-frame pose change, composed).
+        inputs, update, extras: the :class:`predictors.hand_encoding.Encoding`; the defaults
+            are the report's 55-500-500-7 network with the additive update.
+        loss: ``"smooth_l1"`` (report) or ``"geodesic"`` (see the module docstring).
+        sigma: smooth-L1 parameter (report: 0.3) or ``"auto"`` (Huber scale, per output).
+        noise: ``(position m, rotation rad)`` maxima of the noise injected into the previous
+            pose during training; ``(0, 0)`` for none.
+        unroll: steps per training sequence (1: one-step, the report's).
         hidden: hidden layer widths.
-        sigma: smooth L1 parameter (section 5.2).
         lr: Adam learning rate.
-        batch_size: rows per iteration.
+        batch_size: sequences per iteration (``batch_size * unroll`` pairs).
         iterations: default number of training iterations of :meth:`fit`.
-        seed: seeds the weights (torch) and the batch order (numpy).
-        device: "auto" (CUDA when present, else CPU), "cpu" or "cuda".
+        seed: seeds the weights, the batch order and the noise.
+        device: training device, "auto" (CUDA when present), "cpu" or "cuda"; inference runs
+            on the CPU in numpy.
         in_memory_rows: a PairDataset with at most this many training rows is read into memory;
-            larger ones are streamed from disk with :meth:`PairDataset.batches`.
+            larger ones are streamed from disk window by window.
         window_blocks: shuffle window, in storage blocks (see :func:`shuffled_order`).
+        kinematics: the palm's forward kinematics (default: the Shadow hand of
+            ``kopt_gym/ShadowHandTrack-v0``); saved with the model.
     """
 
     name = "mlp"
 
     def __init__(
         self,
-        update: Literal["add", "se3"] = "add",
+        inputs: str = "world",
+        update: str = "add",
+        extras: tuple[str, ...] = (),
+        loss: str = "smooth_l1",
+        sigma: float | str = 0.3,
+        noise: tuple[float, float] = (0.0, 0.0),
+        unroll: int = 1,
         hidden: tuple[int, ...] = (500, 500),
-        sigma: float = 0.3,
         lr: float = 1e-3,
         batch_size: int = 128,
         iterations: int = 100_000,
@@ -242,61 +305,107 @@ class MLPPredictor(MotionPredictor):
         device: str = "auto",
         in_memory_rows: int = 2_000_000,
         window_blocks: int = 4,
+        kinematics: PalmKinematics | None = None,
     ) -> None:
-        if update not in _UPDATES:
-            raise InvalidArgumentError(f"update={update!r}; use one of {_UPDATES}")
+        self.encoding = Encoding(inputs, update, tuple(extras))
+        if loss not in LOSSES:
+            raise InvalidArgumentError(f"loss={loss!r}; use one of {LOSSES}")
+        if not (sigma == "auto" or (isinstance(sigma, int | float) and sigma > 0)):
+            raise InvalidArgumentError(f"sigma={sigma!r}; pass a positive number or 'auto'")
+        noise = tuple(float(v) for v in noise)
+        if len(noise) != 2 or min(noise) < 0 or not all(math.isfinite(v) for v in noise):
+            raise InvalidArgumentError(f"noise={noise}; pass (metres >= 0, radians >= 0)")
         hidden = tuple(int(h) for h in hidden)
         if not hidden or min(hidden) < 1:
             raise InvalidArgumentError(f"hidden={hidden}; pass positive layer widths")
-        for name, value in (("batch_size", batch_size), ("window_blocks", window_blocks)):
+        for name, value in (
+            ("batch_size", batch_size),
+            ("window_blocks", window_blocks),
+            ("unroll", unroll),
+        ):
             if int(value) < 1:
                 raise InvalidArgumentError(f"{name}={value}; pass an int >= 1")
         if int(iterations) < 0:
             raise InvalidArgumentError(f"iterations={iterations}; pass an int >= 0")
-        if not (sigma > 0 and lr > 0):
-            raise InvalidArgumentError(f"sigma={sigma}, lr={lr}; both must be positive")
+        if not lr > 0:
+            raise InvalidArgumentError(f"lr={lr}; pass a positive number")
         self.config: dict[str, Any] = dict(
-            update=update,
+            **self.encoding.as_dict(),
+            loss=loss,
+            sigma=sigma if sigma == "auto" else float(sigma),
+            noise=list(noise),
+            unroll=int(unroll),
             hidden=list(hidden),
-            sigma=float(sigma),
             lr=float(lr),
             batch_size=int(batch_size),
             iterations=int(iterations),
             seed=int(seed),
             window_blocks=int(window_blocks),
         )
+        self.requires = self.encoding.extras
         self.device = _resolve_device(device)
         self.in_memory_rows = int(in_memory_rows)
+        self.kinematics = kinematics
         self._net: nn.Sequential | None = None
         self._optimizer: torch.optim.Adam | None = None
-        self._norm: dict[str, torch.Tensor] = {}
         self._norm_np: dict[str, np.ndarray] = {}
+        self._norm: dict[str, torch.Tensor] = {}
+        self._beta: torch.Tensor | None = None  # smooth-L1 thresholds of "auto"
+        self._layers: list[tuple[np.ndarray, np.ndarray]] = []  # numpy copy for inference
         self.iteration = 0
         self.history: list[dict[str, float]] = []
         self.train_seconds = 0.0
         self.n_train_rows = 0
-        self._state: tuple[np.ndarray, np.ndarray] | None = None  # (object (7,), joints (24,))
-        # torch's global RNG state at save time; training itself draws no torch random numbers
-        # after the seeded initialisation (batches come from numpy), so resume does not need it
-        self.rng_state: torch.Tensor | None = None
+        self._single: dict[str, np.ndarray] | None = None
 
     @property
     def update(self) -> str:
-        return self.config["update"]
+        return self.encoding.update
 
     @property
     def is_fitted(self) -> bool:
         return self._net is not None
+
+    @property
+    def sigma_effective(self) -> np.ndarray:
+        """The smooth-L1 sigma per loss column now (``1 / sqrt(threshold)``)."""
+        if self.config["sigma"] != "auto":
+            return np.full(self._loss_width, self.config["sigma"])
+        if self._beta is None:
+            return np.full(self._loss_width, np.nan)
+        return 1.0 / np.sqrt(self._beta.cpu().numpy())
+
+    @property
+    def _loss_width(self) -> int:
+        return 4 if self.config["loss"] == "geodesic" else self.encoding.target_dim
+
+    def to(self, device: str) -> MLPPredictor:
+        """Move training to ``device`` ("cpu", "cuda", "auto"); returns ``self``."""
+        self.device = _resolve_device(device)
+        if self._net is not None:
+            self._net.to(self.device)
+            self._set_norm(self._norm_np)
+            if self._beta is not None:
+                self._beta = self._beta.to(self.device)
+            if self._optimizer is not None:
+                state = self._optimizer.state_dict()
+                self._make_optimizer()
+                self._optimizer.load_state_dict(state)
+        return self
 
     # -- training ----------------------------------------------------------------------------
 
     def _build(self) -> None:
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.config["seed"])
-            net = _network(tuple(self.config["hidden"]))
+            net = _network(self.encoding.feature_dim, tuple(self.config["hidden"]),
+                           self.encoding.target_dim)  # fmt: skip
         self._net = net.to(self.device)
-        # foreach: one fused kernel per step over all parameters (~5 % faster on CPU than the
-        # per-tensor loop, and just as deterministic)
+        self._make_optimizer()
+        self._beta = None
+
+    def _make_optimizer(self) -> None:
+        # foreach: one fused kernel per step over all parameters (faster on CPU, deterministic)
         self._optimizer = torch.optim.Adam(
             self._net.parameters(), lr=self.config["lr"], foreach=True
         )
@@ -308,49 +417,120 @@ class MLPPredictor(MotionPredictor):
             for k, v in self._norm_np.items()
         }
 
-    def _statistics(self, source: _Source) -> dict[str, np.ndarray]:
-        # streamed sums in float64: memory O(chunk) for datasets that do not fit in memory
-        n, sums = 0, np.zeros((2, INPUT_DIM + 7))
-        for chunk in source.chunks():
-            z = np.concatenate(
-                [
-                    features(chunk["joints_prev"], chunk["joints"], chunk["object_prev"]),
-                    targets(chunk["object_prev"], chunk["object"], self.update),
-                ],
-                axis=1,
-            )
-            sums += [z.sum(axis=0), (z * z).sum(axis=0)]
-            n += len(z)
-        mean = sums[0] / n
-        std = np.sqrt(np.maximum(sums[1] / n - mean**2, 0.0))
-        std = np.where(std > 1e-8, std, 1.0)  # constant columns (a fixed joint) pass unscaled
-        return dict(
-            x_mean=mean[:INPUT_DIM],
-            x_std=std[:INPUT_DIM],
-            y_mean=mean[INPUT_DIM:],
-            y_std=std[INPUT_DIM:],
-        )
-
-    def _xy(self, batch: Mapping[str, np.ndarray]) -> tuple[torch.Tensor, torch.Tensor]:
-        x = features(batch["joints_prev"], batch["joints"], batch["object_prev"])
-        y = targets(batch["object_prev"], batch["object"], self.update)
+    def _refresh_inference(self) -> None:
+        """numpy float32 copies of the weights (inference runs without torch)."""
+        linears = [m for m in self._net if isinstance(m, nn.Linear)]
+        self._layers = [
+            (m.weight.detach().cpu().numpy().T.copy(), m.bias.detach().cpu().numpy().copy())
+            for m in linears
+        ]
         nm = self._norm_np
-        x = (x - nm["x_mean"]) / nm["x_std"]
-        y = (y - nm["y_mean"]) / nm["y_std"]
-        return (
-            torch.as_tensor(x, dtype=torch.float32, device=self.device),
-            torch.as_tensor(y, dtype=torch.float32, device=self.device),
+        self._x_inv = (1.0 / nm["x_std"]).astype(np.float64)
+
+    def _statistics(self, source: _Source) -> dict[str, np.ndarray]:
+        enc = self.encoding
+        batch = source.sample(_STATS_ROWS)
+        x, y, angle = [], [], []
+        for a in range(0, len(batch["joints"]), 65536):
+            b = {k: v[a : a + 65536].astype(np.float64) for k, v in batch.items()}
+            x.append(enc.features(b, b["state_prev"]))
+            y.append(enc.targets(b["state_prev"], b["state"]))
+            angle.append(Q.angle_between(b["state_prev"][:, :4], b["state"][:, :4]))
+        x, y, angle = np.concatenate(x), np.concatenate(y), np.concatenate(angle)
+        std_x, std_y = x.std(axis=0), y.std(axis=0)
+        return dict(
+            x_mean=x.mean(axis=0),
+            x_std=np.where(std_x > 1e-8, std_x, 1.0),  # constant columns pass unscaled
+            y_mean=y.mean(axis=0),
+            y_std=np.where(std_y > 1e-12, std_y, 1.0),
+            rot_scale=np.array([max(float(np.sqrt(np.mean(angle**2))), 1e-9)]),
         )
 
-    def _val_loss(self, val: list[tuple[torch.Tensor, torch.Tensor]]) -> float:
+    def _tensors(self, batch: Mapping[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        return {
+            k: torch.as_tensor(np.asarray(v), dtype=torch.float32, device=self.device)
+            for k, v in batch.items()
+        }
+
+    def _noisy(self, pose: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
+        """``pose`` ``(B, 7)`` moved by a random pose error (noise injection)."""
+        pos_max, rot_max = self.config["noise"]
+        if pos_max == 0 and rot_max == 0:
+            return pose
+        b = pose.shape[0]
+        scale = rng.uniform(0.0, 1.0, (b, 1))
+        dp = scale * pos_max * rng.normal(size=(b, 3))
+        dr = scale * rot_max * rng.normal(size=(b, 3)) / math.sqrt(3.0)  # E|dr| ~ rot_max
+        dp, dr = (torch.as_tensor(a, dtype=pose.dtype, device=pose.device) for a in (dp, dr))
+        q = Q.normalize(Q.multiply(Q.from_rotvec(dr), pose[:, :4]))
+        return torch.cat([q, pose[:, 4:] + dp], dim=-1)
+
+    def _sequence_loss(
+        self, batch: Mapping[str, np.ndarray], rng: np.random.Generator | None, update_beta: bool
+    ) -> torch.Tensor:
+        """Mean loss over the steps of ``(B, L, ...)`` sequences, fed their own estimates."""
+        enc, nm, cfg = self.encoding, self._norm, self.config
+        t = self._tensors(batch)
+        truth = torch.cat([t["state_prev"][:, :1], t["state"]], dim=1)  # (B, L+1, 7)
+        est = truth[:, 0] if rng is None else self._noisy(truth[:, 0], rng)
+        residuals = []
+        for s in range(t["joints"].shape[1]):
+            step = {k: v[:, s] for k, v in t.items()}
+            x = (enc.features(step, est) - nm["x_mean"]) / nm["x_std"]
+            out = self._net(x)
+            if cfg["loss"] == "geodesic":  # position change and the angle to the true pose
+                pos = enc.position_slice
+                shift = (enc.targets(est, truth[:, s + 1])[:, pos] if enc.update == "se3"
+                         else truth[:, s + 1, 4:] - est[:, 4:])  # fmt: skip
+                target = (shift - nm["y_mean"][pos]) / nm["y_std"][pos]
+                est = enc.apply(est, out * nm["y_std"] + nm["y_mean"])
+                angle = Q.angle_between(est[:, :4], truth[:, s + 1, :4]) / nm["rot_scale"]
+                r = torch.cat([out[:, pos] - target, angle[:, None]], dim=1)
+            else:
+                target = (enc.targets(est, truth[:, s + 1]) - nm["y_mean"]) / nm["y_std"]
+                est = enc.apply(est, out * nm["y_std"] + nm["y_mean"])
+                r = out - target
+            residuals.append(r)
+        r = torch.cat(residuals, dim=0)  # (B L, C)
+        if cfg["sigma"] != "auto":
+            return self._weighted(r, None)
+        if update_beta:
+            beta = huber_beta(r).clamp_min(1e-6)
+            self._beta = beta if self._beta is None else (
+                BETA_DECAY * self._beta + (1 - BETA_DECAY) * beta
+            )  # fmt: skip
+        return self._weighted(r, self._beta)
+
+    def _weighted(self, r: torch.Tensor, beta: torch.Tensor | None) -> torch.Tensor:
+        sigma = self.config["sigma"]
+        if self.config["loss"] == "geodesic":  # position and rotation weigh the same
+            b_pos = None if beta is None else beta[:3]
+            b_rot = None if beta is None else beta[3:]
+            return 0.5 * (smooth_l1(r[:, :3], sigma, b_pos) + smooth_l1(r[:, 3:], sigma, b_rot))
+        return smooth_l1(r, sigma, beta)
+
+    def _validate(self, val: list[dict[str, np.ndarray]]) -> dict[str, float]:
+        """One-step (teacher-forced) loss, position (mm) and rotation (deg) error on held-out
+        pairs; the loss uses the current thresholds and updates nothing."""
         if not val:
-            return float("nan")
-        total, count = 0.0, 0
+            return {"val_loss": float("nan"), "val_pos_mm": float("nan"),
+                    "val_rot_deg": float("nan")}  # fmt: skip
+        total = pos = rot = 0.0
+        n = 0
         with torch.no_grad():
-            for x, y in val:
-                total += float(smooth_l1(self._net(x) - y, self.config["sigma"])) * y.numel()
-                count += y.numel()
-        return total / count
+            for chunk in val:
+                m = len(chunk["joints"])
+                total += float(self._sequence_loss(chunk, None, False)) * m
+                pred = self.predict_batch(
+                    HandReading.from_pairs({k: v[:, 0] for k, v in chunk.items()}, "prev"),
+                    HandReading.from_pairs({k: v[:, 0] for k, v in chunk.items()}, "next"),
+                    chunk["object_prev"][:, 0],
+                )
+                truth = chunk["object"][:, 0]
+                pos += 1000 * float(np.linalg.norm(pred[:, 4:] - truth[:, 4:], axis=1).sum())
+                rot += float(np.degrees(Q.angle_between(pred[:, :4], truth[:, :4])).sum())
+                n += m
+        return {"val_loss": total / n, "val_pos_mm": pos / n, "val_rot_deg": rot / n}
 
     def fit(
         self,
@@ -361,7 +541,7 @@ class MLPPredictor(MotionPredictor):
         val_rows: np.ndarray | None = None,
         iterations: int | None = None,
         eval_every: int = 1000,
-        max_val_rows: int = 100_000,
+        max_val_rows: int = 20_000,
         resume: bool = False,
         callback: Callable[[MLPPredictor], None] | None = None,
         progress: bool = False,
@@ -369,14 +549,16 @@ class MLPPredictor(MotionPredictor):
         """Train on pairs; returns ``self``.
 
         Args:
-            data: a :class:`PairDataset` or a dict of arrays ``joints_prev`` (N, 24),
-                ``joints`` (N, 24), ``object_prev`` (N, 7), ``object`` (N, 7).
+            data: a :class:`PairDataset` or a dict of its arrays (``joints_prev``, ``joints``
+                (N, 24), ``object_prev``, ``object`` (N, 7), ``episode``, ``step`` (N,) and the
+                extras' fields).
             rows: training row indices of ``data`` (all rows if None).
             val_data, val_rows: held-out pairs (``val_data`` defaults to ``data``); no
                 validation if both are None. At most ``max_val_rows`` evenly spaced rows are used.
             iterations: total number of iterations to reach (default ``config["iterations"]``).
-            eval_every: append ``(iteration, train_loss, val_loss, seconds)`` to ``history``
-                and call ``callback(self)`` every this many iterations and at the end.
+            eval_every: append a history entry (iteration, train and validation loss, one-step
+                validation errors, seconds, sigma) and call ``callback(self)`` every this many
+                iterations and at the end.
             max_val_rows: cap on validation rows (read into memory once).
             resume: continue from the current iteration of a loaded or fitted model (same
                 data and rows) instead of starting afresh; the normalisation is kept.
@@ -386,7 +568,10 @@ class MLPPredictor(MotionPredictor):
         iterations = self.config["iterations"] if iterations is None else int(iterations)
         if iterations < 0 or eval_every < 1:
             raise InvalidArgumentError(f"iterations={iterations}, eval_every={eval_every}")
-        source = _Source(data, rows, self.in_memory_rows)
+        fields = (*[k for k in BASE_FIELDS if k not in ("episode", "step")], *self.encoding.needs)
+        if self.kinematics is None:
+            self.kinematics = shadow_palm()
+        source = _Source(data, rows, self.in_memory_rows, fields, self.encoding, self.kinematics)
         if resume and self.is_fitted:
             if self._optimizer is None:
                 raise InvalidArgumentError("this model has no optimizer state; fit without resume")
@@ -400,19 +585,16 @@ class MLPPredictor(MotionPredictor):
             self._build()
             self.iteration, self.history, self.train_seconds = 0, [], 0.0
             self.n_train_rows = len(source)
-        val: list[tuple[torch.Tensor, torch.Tensor]] = []
-        if val_rows is not None or val_data is not None:
-            vdata = val_data if val_data is not None else data
-            n_v = len(vdata) if isinstance(vdata, PairDataset) else len(vdata["joints"])
-            vrows = np.unique(np.arange(n_v) if val_rows is None else np.asarray(val_rows))
-            if len(vrows) > max_val_rows:  # a fixed evenly spaced subset keeps evaluation cheap
-                vrows = vrows[np.linspace(0, len(vrows) - 1, max_val_rows).round().astype(int)]
-            if len(vrows):
-                vsrc = _Source(vdata, vrows, in_memory_rows=len(vrows))
-                val = [self._xy(c) for c in vsrc.chunks(_EVAL_CHUNK)]
+        val = self._validation(data, val_data, val_rows, max_val_rows, fields)
 
-        bs, seed, sigma = self.config["batch_size"], self.config["seed"], self.config["sigma"]
-        per_epoch = math.ceil(len(source) / bs)
+        cfg = self.config
+        length, bs, seed = cfg["unroll"], cfg["batch_size"], cfg["seed"]
+        starts = source.starts(length)
+        if len(starts) == 0:
+            raise InvalidArgumentError(
+                f"no run of unroll={length} consecutive steps in the training rows; lower unroll"
+            )
+        per_epoch = math.ceil(len(starts) / bs)
         net, opt = self._net, self._optimizer
         net.train()
         bar = None
@@ -427,9 +609,10 @@ class MLPPredictor(MotionPredictor):
             while self.iteration < iterations:
                 epoch, k = divmod(self.iteration, per_epoch)
                 if batches is None or k == 0:
-                    batches = source.epoch(seed, epoch, bs, self.config["window_blocks"], k)
-                x, y = self._xy(next(batches))
-                loss = smooth_l1(net(x) - y, sigma)
+                    rng = np.random.default_rng([seed, epoch])
+                    batches = source.sequences(starts, length, bs, rng, cfg["window_blocks"], k)
+                noise_rng = np.random.default_rng([seed, self.iteration, 1])
+                loss = self._sequence_loss(next(batches), noise_rng, True)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
@@ -438,20 +621,18 @@ class MLPPredictor(MotionPredictor):
                 if bar is not None:
                     bar.update(1)
                 if self.iteration % eval_every == 0 or self.iteration == iterations:
-                    now = time.perf_counter()
-                    self.train_seconds += now - t0
-                    entry = dict(
-                        iteration=self.iteration,
-                        train_loss=loss_sum / loss_n,
-                        val_loss=self._val_loss(val),
-                        seconds=self.train_seconds,
-                    )
+                    self.train_seconds += time.perf_counter() - t0
+                    self._refresh_inference()
+                    net.eval()
+                    entry = dict(iteration=self.iteration, train_loss=loss_sum / loss_n,
+                                 **self._validate(val), seconds=self.train_seconds,
+                                 sigma=float(np.mean(self.sigma_effective)))  # fmt: skip
+                    net.train()
                     self.history.append(entry)
                     loss_sum, loss_n = 0.0, 0
                     if bar is not None:
-                        bar.set_postfix(
-                            train=f"{entry['train_loss']:.4g}", val=f"{entry['val_loss']:.4g}"
-                        )
+                        bar.set_postfix(train=f"{entry['train_loss']:.4g}",
+                                        val_mm=f"{entry['val_pos_mm']:.3g}")  # fmt: skip
                     if callback is not None:
                         callback(self)
                     t0 = time.perf_counter()
@@ -459,93 +640,156 @@ class MLPPredictor(MotionPredictor):
             if bar is not None:
                 bar.close()
         net.eval()
+        self._refresh_inference()
         return self
 
-    # -- prediction --------------------------------------------------------------------------
+    def _validation(self, data, val_data, val_rows, max_val_rows, fields) -> list[dict]:
+        if val_rows is None and val_data is None:
+            return []
+        vdata = val_data if val_data is not None else data
+        n_v = len(vdata) if isinstance(vdata, PairDataset) else len(vdata["joints"])
+        vrows = np.unique(np.arange(n_v) if val_rows is None else np.asarray(val_rows))
+        if len(vrows) > max_val_rows:  # a fixed evenly spaced subset keeps evaluation cheap
+            vrows = np.unique(vrows[np.linspace(0, len(vrows) - 1, max_val_rows).round()
+                                    .astype(int)])  # fmt: skip
+        if not len(vrows):
+            return []
+        vsrc = _Source(vdata, vrows, len(vrows), fields, self.encoding, self.kinematics)
+        arrays = vsrc.sample(len(vrows))
+        return [
+            {k: v[a : a + _EVAL_CHUNK, None] for k, v in arrays.items()}
+            for a in range(0, len(vrows), _EVAL_CHUNK)
+        ]
 
-    def predict_batch(
-        self, joints_prev: np.ndarray, joints: np.ndarray, object_prev: np.ndarray
-    ) -> np.ndarray:
-        """Teacher-forced one-step predictions: next object poses ``(B, 7)``.
+    # -- inference (numpy) -------------------------------------------------------------------
+
+    def _forward(self, x: np.ndarray) -> np.ndarray:
+        """Network outputs ``(B, K)`` (de-standardised) for features ``(B, D)``."""
+        nm = self._norm_np
+        h = ((x - nm["x_mean"]) * self._x_inv).astype(np.float32)
+        last = len(self._layers) - 1
+        for i, (w, b) in enumerate(self._layers):
+            h = h @ w + b
+            if i < last:
+                np.tanh(h, out=h)
+        return h * nm["y_std"] + nm["y_mean"]
+
+    def predict_batch(self, previous, current, object_prev: np.ndarray) -> np.ndarray:
+        """Teacher-forced one-step estimates: next object poses ``(B, 7)``.
 
         Args:
-            joints_prev: ``(B, 24)`` joint angles at t-1, rad.
-            joints: ``(B, 24)`` joint angles at t, rad.
-            object_prev: ``(B, 7)`` object world poses at t-1.
+            previous, current: :class:`HandReading` of ``B`` hands at t-1 and t (or ``(B, 24)``
+                joint-angle arrays when the model reads no extras).
+            object_prev: ``(B, 7)`` object world poses at t-1 (NaN rows give NaN).
         """
         self._require_fitted()
-        jp = _check_width("joints_prev", joints_prev, N_JOINTS)
-        j = _check_width("joints", joints, N_JOINTS)
-        op = _check_width("object_prev", object_prev, 7)
-        if not len(jp) == len(j) == len(op):
+        prev, cur = HandReading.coerce(previous), HandReading.coerce(current)
+        op = np.asarray(object_prev, dtype=np.float64)
+        if op.ndim != 2 or op.shape[1] != 7:
             raise InvalidArgumentError(
-                f"joints_prev, joints and object_prev have {len(jp)}, {len(j)} and {len(op)} rows"
+                f"object_prev must have shape (B, 7), got {op.shape}: expected 7 columns"
             )
-        nm = self._norm_np
-        x = (features(jp, j, op) - nm["x_mean"]) / nm["x_std"]
-        out = np.empty((len(x), 7))
-        with torch.no_grad():
-            for a in range(0, len(x), _EVAL_CHUNK):
-                xt = torch.as_tensor(
-                    x[a : a + _EVAL_CHUNK], dtype=torch.float32, device=self.device
-                )
-                out[a : a + _EVAL_CHUNK] = self._net(xt).cpu().numpy()
-        delta = out * nm["y_std"] + nm["y_mean"]
-        return apply_update(op, delta, self.update)
-
-    def reset(self, object_start: np.ndarray, joints_start: np.ndarray) -> None:
-        """Start tracking from frames 0 and 1: object poses ``(2, 7)``, joint angles ``(2, 24)``."""
-        self._require_fitted()
-        obj = np.asarray(object_start, dtype=np.float64)
-        joints = np.asarray(joints_start, dtype=np.float64)
-        if obj.shape != (2, 7):
-            raise InvalidArgumentError(f"object_start must have shape (2, 7), got {obj.shape}")
-        if joints.shape != (2, N_JOINTS):
-            raise InvalidArgumentError(
-                f"joints_start must have shape (2, {N_JOINTS}), got {joints.shape}"
-            )
-        if not (np.isfinite(obj).all() and np.isfinite(joints).all()):
-            raise InvalidArgumentError("object_start and joints_start must be finite")
-        self._state = (obj[1].copy(), joints[1].copy())
-
-    def predict(self, joints_next: np.ndarray) -> np.ndarray:
-        """Object pose ``(7,)`` at the next frame from the joint angles ``(24,)`` there.
-
-        Open loop: the prediction becomes the previous pose of the next call.
-        """
-        self._require_fitted()
-        if self._state is None:
-            raise InvalidArgumentError("call reset(object_start, joints_start) before predict()")
-        j = np.asarray(joints_next, dtype=np.float64)
-        if j.shape != (N_JOINTS,):
-            raise InvalidArgumentError(f"joints_next must have shape ({N_JOINTS},), got {j.shape}")
-        obj, jp = self._state
-        nxt = self.predict_batch(jp[None], j[None], obj[None])[0]
-        self._state = (nxt, j.copy())
-        return nxt
-
-    def rollout(self, object_start: np.ndarray, joints: np.ndarray) -> np.ndarray:
-        """Open-loop object trajectory ``(T, 7)`` from frames 0-1 and joint angles ``(T, 24)``.
-
-        Rows 0 and 1 are ``object_start``.
-        """
-        self._require_fitted()
-        joints = np.asarray(joints, dtype=np.float64)
-        if joints.ndim != 2 or joints.shape[1] != N_JOINTS or len(joints) < 2:
-            raise InvalidArgumentError(
-                f"joints must have shape (T, {N_JOINTS}) with T >= 2, got {joints.shape}"
-            )
-        self.reset(object_start, joints[:2])
-        out = np.empty((len(joints), 7))
-        out[:2] = np.asarray(object_start, dtype=np.float64)
-        for t in range(2, len(joints)):
-            out[t] = self.predict(joints[t])
+        for reading in (prev, cur):
+            reading.check(self.requires if reading is cur else self._prev_requires, (len(op),))
+        pairs = cur.pairs(prev)
+        kin, enc = self.kinematics, self.encoding
+        out = np.empty((len(op), 7))
+        for a in range(0, len(op), _EVAL_CHUNK):
+            sl = slice(a, a + _EVAL_CHUNK)
+            p = {k: v[sl] for k, v in pairs.items()}
+            palm_prev = kin.poses(p["joints_prev"]) if enc.inputs == "palm" else None
+            palm = kin.poses(p["joints"]) if enc.inputs == "palm" else None
+            with np.errstate(invalid="ignore"):
+                state = enc.state(op[sl], palm_prev)
+                nxt = enc.apply(state, self._forward(enc.features(p, state)))
+                out[sl] = enc.world(nxt, palm)
         return out
+
+    @property
+    def _prev_requires(self) -> tuple[str, ...]:
+        return ("velocities",) if "velocities" in self.encoding.extras else ()
+
+    def reset(self, object_pose: np.ndarray, hand: Any) -> None:
+        """Start tracking from pose ``(7,)`` (or ``(B, 7)``) and the hand reading then."""
+        super().reset(object_pose, hand)
+        pose, reading, single = self._track_state
+        self._single = None
+        if single:
+            joints = reading.joints[0].astype(np.float64)
+            s = {"joints": joints, "buf": np.empty(self.encoding.feature_dim)}
+            s["state"] = pose[0].copy()
+            if self.encoding.inputs == "palm":
+                s["state"] = _relative_single(self.kinematics.pose(joints), pose[0])
+            if "velocities" in self.encoding.extras:
+                s["velocities"] = reading.velocities[0].astype(np.float64)
+            self._single = s
+
+    def predict(self, hand: Any) -> np.ndarray:
+        """The next pose ``(7,)`` (or ``(B, 7)``); open loop (the estimate is fed back)."""
+        if self._single is None:
+            return super().predict(hand)
+        reading = HandReading.coerce(hand)
+        reading.check(self.requires, ())
+        return self._step_single(reading)
+
+    def _step_single(self, reading: HandReading) -> np.ndarray:
+        """One open-loop step for one hand on MuJoCo's pose functions (the batch-1 path)."""
+        s, enc = self._single, self.encoding
+        j = np.asarray(reading.joints, dtype=np.float64)
+        buf, jp, state = s["buf"], s["joints"], s["state"]
+        np.subtract(j, jp, out=buf[:24])
+        buf[24:48] = jp
+        if enc.inputs == "world":
+            buf[48:55] = state
+            if state[0] < 0:
+                buf[48:52] *= -1
+            i = 55
+        else:
+            buf[48:51] = state[4:]
+            mat = np.empty(9)
+            mujoco.mju_quat2Mat(mat, state[:4])
+            buf[51:57] = mat[_SIXD]
+            i = 57
+        if "velocities" in enc.extras:
+            v = np.asarray(reading.velocities, dtype=np.float64)
+            buf[i : i + 24] = s["velocities"]
+            buf[i + 24 : i + 48] = v
+            s["velocities"] = v
+            i += 48
+        if "targets" in enc.extras:
+            buf[i : i + 20] = reading.targets
+        delta = self._forward(buf[None])[0]
+        nxt = np.empty(7)
+        if enc.update == "rotvec":
+            turn = np.array([1.0, 0.0, 0.0, 0.0])
+            angle = math.sqrt(delta[3] ** 2 + delta[4] ** 2 + delta[5] ** 2)
+            if angle > 0:
+                mujoco.mju_axisAngle2Quat(turn, delta[3:6] / angle, angle)
+            mujoco.mju_mulQuat(nxt[:4], turn, state[:4])
+            mujoco.mju_normalize4(nxt[:4])
+            nxt[4:] = state[4:] + delta[:3]
+        else:
+            prev = state.copy()
+            if prev[0] < 0:
+                prev[:4] *= -1
+            if enc.update == "add":
+                nxt[:] = prev + delta  # eq. (3)
+                mujoco.mju_normalize4(nxt[:4])
+            else:
+                dq = delta[:4].copy()
+                mujoco.mju_normalize4(dq)
+                mujoco.mju_mulPose(nxt[4:], nxt[:4], prev[4:], prev[:4], delta[4:], dq)
+        s["state"], s["joints"] = nxt, j
+        if enc.inputs == "world":
+            return nxt.copy()
+        palm, world = self.kinematics.pose(j), np.empty(7)
+        mujoco.mju_mulPose(world[4:], world[:4], palm[4:], palm[:4], nxt[4:], nxt[:4])
+        return world
 
     # -- persistence -------------------------------------------------------------------------
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write model, optimizer, normalisation, iteration, RNG state and history atomically.
+        """Write model, optimizer, normalisation, kinematics, iteration and history atomically.
 
         Only tensors and plain Python types are stored, so :meth:`load` uses
         ``torch.load(weights_only=True)`` (no arbitrary pickles are executed).
@@ -557,10 +801,11 @@ class MLPPredictor(MotionPredictor):
             "version": CHECKPOINT_VERSION,
             "config": dict(self.config),
             "norm": {k: torch.as_tensor(v) for k, v in self._norm_np.items()},
+            "kinematics": {k: torch.as_tensor(v) for k, v in self.kinematics.state().items()},
+            "beta": None if self._beta is None else self._beta.detach().cpu(),
             "state_dict": {k: v.detach().cpu() for k, v in self._net.state_dict().items()},
             "optimizer": self._optimizer.state_dict() if self._optimizer is not None else None,
             "iteration": int(self.iteration),
-            "rng": {"torch": torch.get_rng_state()},
             "history": [dict(h) for h in self.history],
             "train_seconds": float(self.train_seconds),
             "n_train_rows": int(self.n_train_rows),
@@ -571,8 +816,9 @@ class MLPPredictor(MotionPredictor):
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike, device: str = "auto") -> MLPPredictor:
-        """Read a model written by :meth:`save`; raises CheckpointError if missing or corrupt."""
+    def load(cls, path: str | os.PathLike) -> MLPPredictor:
+        """Read a model written by :meth:`save` (training continues on the CPU; see :meth:`to`);
+        raises CheckpointError if missing or corrupt."""
         path = Path(path)
         fix = "re-create it with `python scripts/train_mlp.py` or MLPPredictor.fit(...).save()"
         if not path.is_file():
@@ -584,10 +830,13 @@ class MLPPredictor(MotionPredictor):
         check_header(path, ckpt, CHECKPOINT_FORMAT, CHECKPOINT_KIND, CHECKPOINT_VERSION, fix)
         try:
             cfg = dict(ckpt["config"])
-            model = cls(**cfg, device=device)
+            cfg["extras"], cfg["noise"] = tuple(cfg["extras"]), tuple(cfg["noise"])
+            kin = PalmKinematics.from_state({k: v.numpy() for k, v in ckpt["kinematics"].items()})
+            model = cls(**cfg, device="cpu", kinematics=kin)
             model._set_norm({k: v.numpy() for k, v in ckpt["norm"].items()})
             model._build()
             model._net.load_state_dict(ckpt["state_dict"])
+            model._beta = ckpt["beta"]
             if ckpt["optimizer"] is not None:
                 model._optimizer.load_state_dict(ckpt["optimizer"])
             else:
@@ -596,12 +845,20 @@ class MLPPredictor(MotionPredictor):
             model.history = [dict(h) for h in ckpt["history"]]
             model.train_seconds = float(ckpt["train_seconds"])
             model.n_train_rows = int(ckpt["n_train_rows"])
-            model.rng_state = ckpt["rng"]["torch"]
         except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as e:
             raise CheckpointError(
                 f"checkpoint {path} has missing or malformed fields ({e}); {fix}"
             ) from e
-        if set(model._norm_np) != {"x_mean", "x_std", "y_mean", "y_std"}:
+        if set(model._norm_np) != {"x_mean", "x_std", "y_mean", "y_std", "rot_scale"}:
             raise CheckpointError(f"checkpoint {path} has malformed normalisation; {fix}")
         model._net.eval()
+        model._refresh_inference()
         return model
+
+
+def _relative_single(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``T^{A,B}`` of two ``(7,)`` poses with MuJoCo's pose functions."""
+    inv_p, inv_q, out = np.empty(3), np.empty(4), np.empty(7)
+    mujoco.mju_negPose(inv_p, inv_q, a[4:], a[:4])
+    mujoco.mju_mulPose(out[4:], out[:4], inv_p, inv_q, b[4:], b[:4])
+    return out

@@ -1,6 +1,9 @@
-"""Hand pair collection and the tracking baselines."""
+"""Hand pair collection (local pool and Ray, with a killed worker) and the tracking baselines."""
 
 from __future__ import annotations
+
+import os
+import signal
 
 import gymnasium as gym
 import numpy as np
@@ -12,27 +15,69 @@ from baselines.hand_regressors import (
     LinearRegression,
     PolynomialRegression,
     RigidGrasp,
+    fit_regressions,
+    n_terms,
 )
 from kopt_gym import geometry
 from kopt_gym.errors import InvalidArgumentError, NotFittedError
 from kopt_gym.hand_collection import collect_hand_pairs
 from kopt_gym.hand_pairs import PairDataset
+from predictors.hand_encoding import Encoding
+from predictors.pose_estimator import HandReading
+
+
+def _same_files(a_path, b_path) -> None:
+    with PairDataset.open(a_path) as a, PairDataset.open(b_path) as b:
+        assert a.fields == b.fields
+        ra, rb = a.read(), b.read()
+        for key in a.fields:
+            np.testing.assert_array_equal(ra[key], rb[key], err_msg=key)
 
 
 def test_collected_pairs_are_consecutive_steps_and_the_same_on_two_workers(tmp_path):
     one = collect_hand_pairs(tmp_path / "one.h5", pairs=250, episode_steps=60, seed=4,
                              workers=1, progress=False)  # fmt: skip
     collect_hand_pairs(tmp_path / "two.h5", pairs=250, episode_steps=60, seed=4,
-                             workers=2, progress=False)  # fmt: skip
-    assert one["pairs"] >= 250 and one["pairs_per_s"] > 0
-    with PairDataset.open(tmp_path / "one.h5") as a, PairDataset.open(tmp_path / "two.h5") as b:
-        ra, rb = a.read(), b.read()
-        for key in ("joints", "object", "episode", "step"):
-            np.testing.assert_array_equal(ra[key], rb[key])
+                       workers=2, progress=False)  # fmt: skip
+    assert one["pairs"] >= 250 and one["pairs_per_s"] > 0 and one["backend"] == "local"
+    _same_files(tmp_path / "one.h5", tmp_path / "two.h5")
+    with PairDataset.open(tmp_path / "one.h5") as a:
+        ra = a.read()
+        assert a.has_extras
         # within an episode, each pair's "previous" is the previous pair's "next"
         same = ra["episode"][1:] == ra["episode"][:-1]
-        np.testing.assert_allclose(ra["joints_prev"][1:][same], ra["joints"][:-1][same], atol=1e-6)
+        for prev, nxt in (("joints_prev", "joints"), ("velocities_prev", "velocities")):
+            np.testing.assert_allclose(ra[prev][1:][same], ra[nxt][:-1][same], atol=1e-6)
         np.testing.assert_array_equal(ra["object_prev"][1:][same], ra["object"][:-1][same])
+        assert np.abs(ra["velocities"]).max() > 0.1  # rad/s: the joints really move
+        # the actuator targets approach the joints they drive (position servos)
+        assert np.abs(ra["targets"][:, :2] - ra["joints"][:, :2]).mean() < 0.2
+
+
+@pytest.mark.slow
+def test_ray_collection_survives_a_killed_worker_without_loss_or_duplicates(tmp_path):
+    pytest.importorskip("ray")
+    kwargs = dict(pairs=900, episode_steps=40, seed=7, progress=False)
+    collect_hand_pairs(tmp_path / "local.h5", workers=1, **kwargs)
+    killed: list[int] = []
+
+    def kill_one(progress) -> None:
+        if not killed and progress.pairs > 200:
+            pid = progress.worker_pids()[0]
+            os.kill(pid, signal.SIGKILL)  # mid-task: the actor holds queued episodes
+            killed.append(pid)
+
+    summary = collect_hand_pairs(tmp_path / "ray.h5", workers=2, backend="ray",
+                                 episodes_per_task=2, callback=kill_one, **kwargs)  # fmt: skip
+    assert killed and summary["restarts"] == 1 and summary["backend"] == "ray"
+    _same_files(tmp_path / "local.h5", tmp_path / "ray.h5")  # nothing lost, nothing twice
+    with PairDataset.open(tmp_path / "ray.h5") as ds:
+        np.testing.assert_array_equal(ds.episodes, np.arange(len(ds.episodes)))
+
+
+def test_bad_collection_options():
+    with pytest.raises(InvalidArgumentError, match="backend"):
+        collect_hand_pairs("x.h5", pairs=10, backend="spark")
 
 
 def _hand_pairs(n: int = 400, seed: int = 0):
@@ -61,18 +106,45 @@ def test_rigid_grasp_reproduces_an_object_glued_to_the_palm():
     assert moved.mean() > 1e-3  # the palm did move the object
 
 
+def _motion_pairs(n: int, seed: int) -> dict[str, np.ndarray]:
+    """Pairs whose world motion is a smooth function of the joint change (fingers pushing)."""
+    rng = np.random.default_rng(seed)
+    joints_prev = rng.uniform(-0.5, 0.5, (n, 24))
+    joints = joints_prev + rng.normal(0, 0.05, (n, 24))
+    a, b = np.random.default_rng(99).normal(size=(2, 24, 3))
+    object_prev = geometry.make_pose([1.0, 0, 0, 0], rng.normal(0, 0.01, (n, 3)) + [1, 0.9, 0.2])
+    obj = object_prev.copy()
+    change = joints - joints_prev
+    obj[:, 4:] += 0.01 * (change @ a) + 0.05 * (change @ b) ** 2
+    return {"joints_prev": joints_prev, "joints": joints, "object_prev": object_prev,
+            "object": obj}  # fmt: skip
+
+
 def test_regressors_beat_the_constant_pose_on_held_out_pairs():
-    _, pairs = _hand_pairs(n=2000, seed=1)
-    train = {k: v[:1500] for k, v in pairs.items()}
-    test = {k: v[1500:] for k, v in pairs.items()}
+    data = _motion_pairs(7000, seed=1)
+    train = {k: v[:6000] for k, v in data.items()}
+    test = {k: v[6000:] for k, v in data.items()}
     args = (test["joints_prev"], test["joints"], test["object_prev"])
 
     def error(model):
         return geometry.position_error(model.fit(train).predict_batch(*args), test["object"]).mean()
 
     constant = error(ConstantPose())
-    assert error(LinearRegression()) < 0.5 * constant
-    assert error(PolynomialRegression(3)) < 0.5 * constant
+    linear = error(LinearRegression(inputs="world", update="add"))
+    poly = error(PolynomialRegression(3, inputs="world", update="add"))
+    assert linear < 0.9 * constant
+    assert poly < 0.1 * linear  # the quadratic part of the motion needs the pairwise terms
+
+
+def test_one_pass_fits_every_degree_as_separate_fits_would():
+    data = _motion_pairs(3000, seed=2)
+    enc = Encoding("world", "add")
+    together = fit_regressions(data, None, (1, 2, 3), enc, ridge=1e-2)
+    alone = PolynomialRegression(2, "world", "add", ridge=1e-2).fit(data)
+    np.testing.assert_allclose(together[2].weights, alone.weights, rtol=1e-3, atol=1e-9)
+    # the same term structure at every degree: the pairwise products are in from degree 2
+    assert together[1].weights.shape[0] == 1 + 55
+    assert together[3].weights.shape[0] == 1 + n_terms(55, 3) == 1 + 3 * 55 + 55 * 54 // 2
 
 
 def test_baseline_errors_are_clear():
@@ -80,5 +152,10 @@ def test_baseline_errors_are_clear():
         LinearRegression().predict_batch(np.zeros((1, 24)), np.zeros((1, 24)), np.eye(1, 7))
     with pytest.raises(InvalidArgumentError, match="degree"):
         PolynomialRegression(7)
-    with pytest.raises(InvalidArgumentError, match="joints_prev"):
+    with pytest.raises(InvalidArgumentError, match="joints"):
         ConstantPose().predict_batch(np.zeros((1, 20)), np.zeros((1, 24)), np.eye(1, 7))
+    with pytest.raises(InvalidArgumentError, match="velocities"):
+        LinearRegression(extras=("velocities",)).fit(_motion_pairs(50, 0))
+    reading = HandReading(np.zeros((1, 24)))
+    with pytest.raises(InvalidArgumentError, match="object_prev"):
+        ConstantPose().predict_batch(reading, reading, np.zeros((1, 6)))

@@ -12,12 +12,14 @@ import pytest
 
 from kopt_gym.errors import DatasetError, InvalidArgumentError
 from kopt_gym.hand_pairs import (
+    BASE_FIELDS,
     FIELDS,
     FORMAT_VERSION,
     PairDataset,
     PairMetadata,
     PairWriter,
     partial_path,
+    sequence_starts,
     shuffled_order,
 )
 
@@ -33,6 +35,7 @@ META = PairMetadata(
 def episode(rng: np.random.Generator, e: int, steps: int) -> dict[str, np.ndarray]:
     """Random rows of one episode with unit quaternions."""
     joints = rng.uniform(-1, 1, size=(steps + 1, 24))
+    velocities = rng.normal(size=(steps + 1, 24))
     obj = rng.normal(size=(steps + 1, 7))
     obj[:, :4] /= np.linalg.norm(obj[:, :4], axis=1, keepdims=True)
     return dict(
@@ -42,6 +45,9 @@ def episode(rng: np.random.Generator, e: int, steps: int) -> dict[str, np.ndarra
         object=obj[1:],
         episode=np.full(steps, e),
         step=np.arange(steps),
+        velocities_prev=velocities[:-1],
+        velocities=velocities[1:],
+        targets=rng.uniform(-1, 1, size=(steps, 20)),
     )
 
 
@@ -59,7 +65,7 @@ def episodes():
 
 
 def concat(episodes):
-    return {k: np.concatenate([ep[k] for ep in episodes]) for k in FIELDS}
+    return {k: np.concatenate([ep[k] for ep in episodes]) for k in episodes[0]}
 
 
 def test_round_trip(tmp_path, episodes):
@@ -259,3 +265,60 @@ os._exit(0)
         ra, rb = a.read(), b.read()
         for k in FIELDS:
             np.testing.assert_array_equal(ra[k], rb[k])
+
+
+def test_files_without_extras_and_format_1_files_are_read(tmp_path, episodes):
+    base = [{k: ep[k] for k in BASE_FIELDS} for ep in episodes]
+    path = tmp_path / "v1.h5"
+    write(path, base, extras=())
+    with h5py.File(path, "a") as f:
+        f.attrs["format_version"] = 1  # what the first collector wrote
+    with PairDataset.open(path) as ds:
+        assert ds.fields == BASE_FIELDS and not ds.has_extras and ds.format_version == 1
+        np.testing.assert_array_equal(ds.read()["step"], concat(base)["step"])
+        with pytest.raises(InvalidArgumentError, match="re-collect"):
+            ds.read(slice(0, 5), fields=("velocities",))
+    with (
+        PairWriter(tmp_path / "x.h5", META) as w,
+        pytest.raises(InvalidArgumentError, match="velocities"),
+    ):
+        w.append(**base[0])  # the default writer stores the extras: they must be given
+    with (
+        PairWriter(tmp_path / "y.h5", META, extras=()) as w,
+        pytest.raises(InvalidArgumentError, match="extras=()"),
+    ):
+        w.append(**episodes[0])
+
+
+def test_a_file_with_only_some_extras_is_rejected(tmp_path, episodes):
+    path = tmp_path / "pairs.h5"
+    write(path, episodes)
+    with h5py.File(path, "a") as f:
+        del f["targets"]
+    with pytest.raises(DatasetError, match="only some"):
+        PairDataset.open(path)
+
+
+@pytest.mark.parametrize("length", [1, 4])
+def test_sequences_are_consecutive_steps_of_one_episode_each_once(tmp_path, episodes, length):
+    path = tmp_path / "pairs.h5"
+    write(path, episodes, chunk_rows=16)
+    with PairDataset.open(path) as ds:
+        rows, _ = ds.split_by_episode(0.25, seed=0)
+        starts = sequence_starts(ds.episode_ids, ds.steps, rows, length)
+        full = ds.read()
+        batches = list(ds.sequences(rows, length, 7, np.random.default_rng(3), window_blocks=2))
+        assert sum(len(b["step"]) for b in batches) == len(starts)
+        for b in batches:
+            assert b["joints"].shape[1:] == (length, 24)
+            assert (b["episode"] == b["episode"][:, :1]).all()
+            np.testing.assert_array_equal(np.diff(b["step"], axis=1), 1)
+            if length > 1:  # each step's "previous" is the step before's "next"
+                np.testing.assert_allclose(b["joints_prev"][:, 1:], b["joints"][:, :-1])
+        first = np.concatenate([b["episode"][:, 0] * 1000 + b["step"][:, 0] for b in batches])
+        key = full["episode"] * 1000 + full["step"]
+        np.testing.assert_array_equal(np.sort(first), key[starts])  # every start once
+        skipped = list(ds.sequences(rows, length, 7, np.random.default_rng(3), window_blocks=2,
+                                    start=2))  # fmt: skip
+        for a, b in zip(batches[2:], skipped, strict=True):
+            np.testing.assert_array_equal(a["object"], b["object"])

@@ -1,8 +1,10 @@
-"""Tests of the joint-angle MLP tracker: loss maths, learning, determinism, resume, checkpoints."""
+"""Tests of the in-hand MLP: loss maths, encodings, noise injection and unrolled training,
+determinism, resume, the batch-1 path, checkpoints and scripts/train_mlp.py."""
 
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import sys
 from pathlib import Path
 
@@ -11,36 +13,55 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from kopt_gym import geometry
+from kopt_gym import quaternion as Q
 from kopt_gym.errors import CheckpointError, InvalidArgumentError, NotFittedError
+from kopt_gym.hand_kinematics import shadow_palm
 from kopt_gym.hand_pairs import PairDataset, PairMetadata, PairWriter
 from kopt_gym.metrics import position_error_mm, rotation_error_deg
-from predictors.mlp import MLPPredictor, apply_update, smooth_l1, targets
+from predictors.hand_encoding import INPUTS, UPDATES, Encoding
+from predictors.mlp import MLPPredictor, apply_update, huber_beta, smooth_l1, targets
+from predictors.pose_estimator import HandReading
 
 ROOT = Path(__file__).resolve().parents[1]
+# Small-batch training is fastest on one thread, and several threads fight over a busy CI box.
+torch.set_num_threads(1)
+PALM = dict(inputs="palm", update="rotvec", loss="geodesic", sigma="auto")
+SMALL = dict(hidden=(128, 128), device="cpu")  # the report's 500-500 is 15x the compute
 
 
 def synthetic_pairs(n_episodes: int = 20, steps: int = 50, seed: int = 0) -> dict:
-    """Random joint walks; the object's world-frame motion is a smooth nonlinear function of
-    the joint change and the previous joints (a stand-in for fingers pushing it)."""
+    """Random joint walks with an object resting in the palm: its palm-frame pose moves as a
+    smooth nonlinear function of the joint change and the previous joints (fingers pushing
+    it), and the wrist carries it through the world. Velocities and targets are consistent."""
     rng = np.random.default_rng(seed)
     a = rng.normal(size=(24, 6)) * 0.5
     b = rng.normal(size=(24, 6)) * 0.3
-    rows = {k: [] for k in ("joints_prev", "joints", "object_prev", "object", "episode", "step")}
+    kin = shadow_palm()
+    fields = ("joints_prev", "joints", "object_prev", "object", "episode", "step",
+              "velocities_prev", "velocities", "targets")  # fmt: skip
+    rows = {k: [] for k in fields}
+    rest = np.array([0.03, 0.0, 0.05])  # m, in the palm frame: where the object sits
     for e in range(n_episodes):
-        j = rng.uniform(-0.5, 0.5, 24)
+        j = rng.uniform(-0.3, 0.3, 24)
+        v = np.zeros(24)
         q = rng.normal(size=4)
-        obj = np.r_[q / np.linalg.norm(q), rng.normal(size=3) * 0.05]
+        local = np.r_[q / np.linalg.norm(q), rest + rng.normal(size=3) * 0.0005]
         for t in range(steps):
-            jn = np.clip(j + rng.normal(size=24) * 0.05, -1, 1)
+            jn = np.clip(j + rng.normal(size=24) * 0.03, -0.6, 0.6)
+            vn = (jn - j) / 0.04
             h = np.tanh((jn - j) @ a * 10 + j @ b)  # (6,)
-            dq = Rotation.from_rotvec(0.05 * h[:3]).as_quat(scalar_first=True)
-            nxt = geometry.compose(np.r_[dq, 0.0, 0.0, 0.0], obj)  # world-frame rotation
-            nxt[4:] = obj[4:] + 0.01 * h[3:]  # world-frame shift, up to 1 cm
-            for k, v in zip(rows, (j, jn, obj, nxt, e, t), strict=True):
-                rows[k].append(v)
-            j, obj = jn, nxt
-    return {k: np.asarray(v) for k, v in rows.items()}
+            turn = Rotation.from_rotvec(0.03 * h[:3]).as_quat(scalar_first=True)
+            # it rolls and shifts a little, and the palm holds it near its resting place
+            shift = 0.001 * h[3:] - 0.2 * (local[4:] - rest)
+            nxt = np.r_[Q.multiply(turn, local[:4]), local[4:] + shift]
+            world_prev = Q.compose(kin.pose(j), local)
+            world = Q.compose(kin.pose(jn), nxt)
+            target = np.delete(jn, [5, 9, 13, 18]) + 0.01 * h[0]
+            values = (j, jn, world_prev, world, e, t, v, vn, target)
+            for k, val in zip(fields, values, strict=True):
+                rows[k].append(val)
+            j, v, local = jn, vn, nxt
+    return {k: np.asarray(val) for k, val in rows.items()}
 
 
 @pytest.fixture(scope="module")
@@ -65,9 +86,24 @@ def split(pairs):
 def trained(pairs, split):
     train, val = split
     with PairDataset.open(pairs) as ds:
-        model = MLPPredictor(device="cpu", seed=0)
+        model = MLPPredictor(**SMALL, seed=0)
         model.fit(ds, train, val_rows=val, iterations=600, eval_every=20)
     return model
+
+
+@pytest.fixture(scope="module")
+def trained_palm(pairs, split):
+    train, val = split
+    with PairDataset.open(pairs) as ds:
+        model = MLPPredictor(**PALM, **SMALL, extras=("velocities", "targets"), seed=0,
+                             noise=(0.003, 0.05), unroll=3, batch_size=32)  # fmt: skip
+        model.fit(ds, train, val_rows=val, iterations=400, eval_every=100)
+    return model
+
+
+def readings(d: dict, rows=slice(None)) -> tuple[HandReading, HandReading]:
+    return HandReading.from_pairs(d, "prev").take(rows), HandReading.from_pairs(d, "next").take(
+        rows)  # fmt: skip
 
 
 # -- smooth L1 ---------------------------------------------------------------------------------
@@ -80,6 +116,10 @@ def test_smooth_l1_hand_values():
     # sigma = 1 is eq. (2): 0.5 x^2 inside |x| < 1, |x| - 0.5 outside
     x = torch.tensor([0.5, 2.0, -3.0, 0.0], dtype=torch.float64)
     assert smooth_l1(x, 1.0).item() == pytest.approx((0.125 + 1.5 + 2.5 + 0.0) / 4, rel=1e-12)
+    # a threshold per column
+    x = torch.tensor([[0.5, 0.5]], dtype=torch.float64)
+    beta = torch.tensor([1.0, 0.25], dtype=torch.float64)
+    assert smooth_l1(x, beta=beta).item() == pytest.approx((0.125 + 0.375) / 2, rel=1e-12)
 
 
 @pytest.mark.parametrize("sigma", [0.3, 1.0, 3.0])
@@ -97,26 +137,67 @@ def test_smooth_l1_is_continuous_and_c1_at_threshold(sigma):
 def test_smooth_l1_rejects_bad_sigma():
     with pytest.raises(InvalidArgumentError):
         smooth_l1(torch.zeros(3), 0.0)
+    with pytest.raises(InvalidArgumentError, match="sigma"):
+        MLPPredictor(sigma="huber")
 
 
-# -- targets and updates -----------------------------------------------------------------------
+def test_huber_threshold_is_1345_sigma_of_normal_residuals():
+    r = torch.as_tensor(np.random.default_rng(0).normal(0, [1.0, 0.01], (200_000, 2)))
+    np.testing.assert_allclose(huber_beta(r).numpy(), [1.345, 0.01345], rtol=0.02)
 
 
-@pytest.mark.parametrize("update", ["add", "se3"])
-def test_update_inverts_target(update):
-    data = synthetic_pairs(n_episodes=2, steps=10)
-    prev = data["object_prev"].copy()
+# -- encodings ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("inputs", "update"), list(itertools.product(INPUTS, UPDATES)))
+def test_update_inverts_target_in_every_encoding(inputs, update):
+    d = synthetic_pairs(n_episodes=2, steps=10)
+    enc = Encoding(inputs, update)
+    kin = shadow_palm()
+    palm_prev, palm = kin.poses(d["joints_prev"]), kin.poses(d["joints"])
+    prev = d["object_prev"].copy()
     prev[::3, :4] *= -1  # q and -q are the same rotation
-    delta = targets(prev, data["object"], update)
-    nxt = apply_update(prev, delta, update)
-    np.testing.assert_allclose(rotation_error_deg(data["object"], nxt), 0, atol=1e-6)
-    np.testing.assert_allclose(position_error_mm(data["object"], nxt), 0, atol=1e-9)
+    s_prev, s_next = enc.state(prev, palm_prev), enc.state(d["object"], palm)
+    nxt = enc.world(enc.apply(s_prev, enc.targets(s_prev, s_next)), palm)
+    np.testing.assert_allclose(rotation_error_deg(d["object"], nxt), 0, atol=1e-6)
+    np.testing.assert_allclose(position_error_mm(d["object"], nxt), 0, atol=1e-9)
+    assert enc.features(d, s_prev).shape == (20, enc.feature_dim)
+    assert enc.targets(s_prev, s_next).shape == (20, enc.target_dim)
+
+
+def test_world_helpers_are_the_report_encoding():
+    d = synthetic_pairs(n_episodes=1, steps=10)
+    for update in ("add", "se3"):
+        delta = targets(d["object_prev"], d["object"], update)
+        nxt = apply_update(d["object_prev"], delta, update)
+        np.testing.assert_allclose(position_error_mm(d["object"], nxt), 0, atol=1e-9)
+    with pytest.raises(InvalidArgumentError, match="update"):
+        targets(d["object_prev"], d["object"], "rotvec")
+
+
+def test_the_palm_input_does_not_jump_where_the_world_input_does():
+    """A yaw sweep through 180 deg: qw changes sign, the world input jumps, the 6-D one not."""
+    yaw = np.linspace(np.pi - 0.05, np.pi + 0.05, 11)
+    quat = Rotation.from_euler("z", yaw[:, None]).as_quat(scalar_first=True)
+    poses = np.concatenate([quat, np.zeros((11, 3))], axis=1)
+    world = Encoding("world", "add").pose_input(poses)
+    palm = Encoding("palm", "rotvec").pose_input(poses)
+    assert np.abs(np.diff(world, axis=0)).max() > 1.0
+    assert np.abs(np.diff(palm, axis=0)).max() < 0.02
+    with pytest.raises(InvalidArgumentError, match="extras"):
+        Encoding(extras=("forces",))
 
 
 # -- learning ----------------------------------------------------------------------------------
 
 
-def test_training_lowers_val_loss_and_beats_zero_change(pairs, split, trained):
+def _one_step_errors(model, d) -> tuple[float, float]:
+    prev, cur = readings(d)
+    pred = model.predict_batch(prev, cur, d["object_prev"])
+    return position_error_mm(d["object"], pred).mean(), rotation_error_deg(d["object"], pred).mean()
+
+
+def test_training_lowers_val_loss_and_beats_zero_change(pairs, split, trained, trained_palm):
     hist = trained.history
     assert [h["iteration"] for h in hist] == list(range(20, 620, 20))
     assert hist[-1]["val_loss"] < 0.7 * hist[0]["val_loss"]
@@ -124,25 +205,65 @@ def test_training_lowers_val_loss_and_beats_zero_change(pairs, split, trained):
     _, val = split
     with PairDataset.open(pairs) as ds:
         d = ds.read(val)
-    pred = trained.predict_batch(d["joints_prev"], d["joints"], d["object_prev"])
-    pos = position_error_mm(d["object"], pred).mean()
-    rot = rotation_error_deg(d["object"], pred).mean()
     pos0 = position_error_mm(d["object"], d["object_prev"]).mean()  # constant-pose baseline
     rot0 = rotation_error_deg(d["object"], d["object_prev"]).mean()
-    assert pos < 0.5 * pos0
-    assert rot < 0.9 * rot0
+    for model in (trained, trained_palm):
+        pos, rot = _one_step_errors(model, d)
+        assert pos < 0.5 * pos0 and rot < 0.9 * rot0, model.config
+    assert [h["iteration"] for h in trained_palm.history] == [100, 200, 300, 400]
+    # the Huber thresholds adapted to the residuals (one per loss column: 3 position, 1 angle)
+    sigma = trained_palm.sigma_effective
+    assert sigma.shape == (4,) and np.isfinite(sigma).all() and (sigma != 0.3).all()
 
 
-def test_se3_mode_learns(pairs, split):
+def test_noise_injection_teaches_the_model_to_pull_a_drifted_estimate_back(pairs, split):
     train, val = split
     with PairDataset.open(pairs) as ds:
-        model = MLPPredictor(update="se3", device="cpu").fit(
-            ds, train, val_rows=val, iterations=200, eval_every=100
-        )
         d = ds.read(val)
-    pred = model.predict_batch(d["joints_prev"], d["joints"], d["object_prev"])
-    assert np.allclose(np.linalg.norm(pred[:, :4], axis=1), 1.0)
-    assert model.history[-1]["train_loss"] < model.history[0]["train_loss"]
+        models = {
+            noise: MLPPredictor(**PALM, **SMALL, noise=(noise, 0.0), seed=0).fit(
+                ds, train, iterations=500)
+            for noise in (0.0, 0.006)
+        }  # fmt: skip
+    drift = np.random.default_rng(1).normal(0, 0.003, (len(d["object"]), 3))  # 3 mm per axis
+    drifted = d["object_prev"].copy()
+    drifted[:, 4:] += drift
+    prev, cur = readings(d)
+    err = {n: position_error_mm(d["object"], m.predict_batch(prev, cur, drifted)).mean()
+           for n, m in models.items()}  # fmt: skip
+    start = position_error_mm(d["object_prev"], drifted).mean()
+    assert err[0.006] < 0.8 * start  # the drift shrinks in one step
+    assert err[0.006] < 0.8 * err[0.0]  # the one-step model keeps it
+
+
+def test_unrolled_loss_feeds_the_estimate_back_through_time(trained_palm, pairs, split):
+    train, _ = split
+    model = trained_palm
+    with PairDataset.open(pairs) as ds:
+        batch = next(ds.sequences(train, 3, 8, np.random.default_rng(0)))
+    source_rows = {k: v for k, v in batch.items()}
+    enc, kin = model.encoding, model.kinematics
+    for side, j in (("state_prev", "joints_prev"), ("state", "joints")):
+        source_rows[side] = enc.state(batch["object" + side[5:]], kin.poses(batch[j]))
+    model._net.train()
+    loss = model._sequence_loss(source_rows, None, update_beta=False)
+    # by hand: step 2 and 3 start from the model's own estimate, not the truth
+    t = model._tensors(source_rows)
+    nm = model._norm
+    est, losses = t["state_prev"][:, 0], []
+    for s in range(3):
+        step = {k: v[:, s] for k, v in t.items()}
+        out = model._net((enc.features(step, est) - nm["x_mean"]) / nm["x_std"])
+        shift = (t["state"][:, s, 4:] - est[:, 4:] - nm["y_mean"][:3]) / nm["y_std"][:3]
+        est = enc.apply(est, out * nm["y_std"] + nm["y_mean"])
+        angle = Q.angle_between(est[:, :4], t["state"][:, s, :4]) / nm["rot_scale"]
+        losses.append(torch.cat([out[:, :3] - shift, angle[:, None]], dim=1))
+    assert loss.item() == pytest.approx(model._weighted(torch.cat(losses), model._beta).item())
+    # the first step's output gets gradient from the later steps' losses
+    first = model._net((enc.features({k: v[:, 0] for k, v in t.items()}, t["state_prev"][:, 0])
+                        - nm["x_mean"]) / nm["x_std"])  # fmt: skip
+    assert first.requires_grad
+    model._net.eval()
 
 
 def _same_weights(a: MLPPredictor, b: MLPPredictor) -> bool:
@@ -152,60 +273,79 @@ def _same_weights(a: MLPPredictor, b: MLPPredictor) -> bool:
 
 def test_same_seed_same_weights_and_streaming_equals_in_memory(pairs, split):
     train, _ = split
+    cfg = dict(**PALM, **SMALL, noise=(0.002, 0.03), unroll=2, batch_size=16, seed=1)
     with PairDataset.open(pairs) as ds:
-        a = MLPPredictor(device="cpu", seed=1).fit(ds, train, iterations=60)
-        b = MLPPredictor(device="cpu", seed=1, in_memory_rows=0).fit(ds, train, iterations=60)
+        a = MLPPredictor(**cfg).fit(ds, train, iterations=40)
+        b = MLPPredictor(**cfg, in_memory_rows=0).fit(ds, train, iterations=40)
         arrays = ds.read()
     assert _same_weights(a, b)  # streamed from disk: the same batches as in memory
-    c1 = MLPPredictor(device="cpu", seed=1).fit(arrays, train, iterations=60)
-    c2 = MLPPredictor(device="cpu", seed=1).fit(arrays, train, iterations=60)
+    c1 = MLPPredictor(**SMALL, seed=1).fit(arrays, train, iterations=60)
+    c2 = MLPPredictor(**SMALL, seed=1).fit(arrays, train, iterations=60)
     assert _same_weights(c1, c2)
-    assert not _same_weights(
-        c1, MLPPredictor(device="cpu", seed=2).fit(arrays, train, iterations=60)
-    )
+    assert not _same_weights(c1, MLPPredictor(**SMALL, seed=2).fit(arrays, train, iterations=60))
 
 
 def test_resume_in_api_equals_uninterrupted(pairs, split, tmp_path):
     train, val = split
+    cfg = dict(**PALM, **SMALL, noise=(0.002, 0.03), unroll=2, batch_size=16)
     with PairDataset.open(pairs) as ds:
-        full = MLPPredictor(device="cpu").fit(ds, train, val_rows=val, iterations=90, eval_every=30)
-        half = MLPPredictor(device="cpu").fit(ds, train, val_rows=val, iterations=40, eval_every=30)
+        full = MLPPredictor(**cfg).fit(ds, train, val_rows=val, iterations=90, eval_every=30)
+        half = MLPPredictor(**cfg).fit(ds, train, val_rows=val, iterations=40, eval_every=30)
         half.save(tmp_path / "half.pt")
-        resumed = MLPPredictor.load(tmp_path / "half.pt", device="cpu")
+        resumed = MLPPredictor.load(tmp_path / "half.pt")
         resumed.fit(ds, train, val_rows=val, iterations=90, eval_every=30, resume=True)
         with pytest.raises(InvalidArgumentError, match="training rows"):
             MLPPredictor.load(tmp_path / "half.pt").fit(ds, val, iterations=50, resume=True)
     assert _same_weights(full, resumed)
     assert resumed.iteration == 90
+    with pytest.raises(InvalidArgumentError, match="unroll"):
+        MLPPredictor(unroll=0)
 
 
 # -- prediction --------------------------------------------------------------------------------
 
 
-def test_rollout_matches_step_by_step(trained):
-    d = synthetic_pairs(n_episodes=1, steps=20, seed=9)
-    joints = np.vstack([d["joints_prev"][:1], d["joints"]])  # (21, 24)
-    objects = np.vstack([d["object_prev"][:1], d["object"]])
-    out = trained.rollout(objects[:2], joints)
-    assert out.shape == (21, 7)
-    np.testing.assert_array_equal(out[:2], objects[:2])
-    trained.reset(objects[:2], joints[:2])
-    np.testing.assert_allclose(trained.predict(joints[2]), out[2])
-    one = trained.predict_batch(joints[1:2], joints[2:3], objects[1:2])[0]
-    np.testing.assert_allclose(one, out[2])
+def _episode(seed: int = 9, steps: int = 20) -> tuple[np.ndarray, HandReading]:
+    d = synthetic_pairs(n_episodes=1, steps=steps, seed=seed)
+    hands = HandReading(np.vstack([d["joints_prev"][:1], d["joints"]]),
+                        np.vstack([d["velocities_prev"][:1], d["velocities"]]),
+                        np.vstack([d["targets"][:1], d["targets"]]))  # fmt: skip
+    return np.vstack([d["object_prev"][:1], d["object"]]), hands
 
 
-def test_wrong_widths_and_not_fitted(trained):
-    z24, z7 = np.zeros((3, 24)), np.tile(geometry.IDENTITY_POSE, (3, 1))
-    with pytest.raises(InvalidArgumentError, match=r"\(B, 24\).*\(3, 23\)"):
+@pytest.mark.parametrize("which", ["trained", "trained_palm", "se3"])
+def test_one_hand_path_equals_the_batched_path(which, request, pairs, split):
+    if which == "se3":
+        with PairDataset.open(pairs) as ds:
+            model = MLPPredictor(update="se3", **SMALL).fit(ds, split[0], iterations=50)
+    else:
+        model = request.getfixturevalue(which)
+    objects, hands = _episode()
+    single = model.track(objects[0], hands)  # (21, 7): MuJoCo pose functions
+    batched = model.track(
+        np.stack([objects[0]] * 3), HandReading(*(np.stack([a] * 3) for a in hands))
+    )
+    assert single.shape == (21, 7) and batched.shape == (3, 21, 7)
+    np.testing.assert_array_equal(single[0], objects[0])
+    np.testing.assert_allclose(batched[1], single, atol=1e-9)
+    # step by step equals track, and the first step equals one teacher-forced step
+    model.reset(objects[0], hands.take(0))
+    np.testing.assert_allclose(model.predict(hands.take(1)), single[1], atol=1e-12)
+    one = model.predict_batch(hands.take(slice(0, 1)), hands.take(slice(1, 2)), objects[:1])
+    np.testing.assert_allclose(one[0], single[1], atol=1e-9)
+
+
+def test_wrong_inputs_and_not_fitted(trained, trained_palm):
+    z24, z7 = np.zeros((3, 24)), np.tile([1.0, 0, 0, 0, 0, 0, 0], (3, 1))
+    with pytest.raises(InvalidArgumentError, match=r"joints has shape \(3, 23\)"):
         trained.predict_batch(z24, np.zeros((3, 23)), z7)
     with pytest.raises(InvalidArgumentError, match=r"\(B, 7\)"):
         trained.predict_batch(z24, z24, np.zeros((3, 6)))
-    trained.reset(z7[:2], z24[:2])
+    trained.reset(z7[0], z24[0])
     with pytest.raises(InvalidArgumentError, match=r"\(24,\)"):
         trained.predict(np.zeros(20))
-    with pytest.raises(InvalidArgumentError, match=r"joints_start"):
-        trained.reset(z7[:2], np.zeros((2, 20)))
+    with pytest.raises(InvalidArgumentError, match="velocities"):
+        trained_palm.reset(z7[0], z24[0])  # reads joint velocities and targets: none given
     fresh = MLPPredictor(device="cpu")
     assert not fresh.is_fitted
     with pytest.raises(NotFittedError):
@@ -219,15 +359,15 @@ def test_wrong_widths_and_not_fitted(trained):
 # -- checkpoints -------------------------------------------------------------------------------
 
 
-def test_save_load_round_trip(trained, tmp_path):
-    path = trained.save(tmp_path / "m.pt")
-    loaded = MLPPredictor.load(path, device="cpu")
-    assert loaded.config == trained.config and loaded.iteration == trained.iteration
-    assert loaded.history == trained.history
-    d = synthetic_pairs(n_episodes=1, steps=30, seed=4)
-    a = trained.predict_batch(d["joints_prev"], d["joints"], d["object_prev"])
-    b = loaded.predict_batch(d["joints_prev"], d["joints"], d["object_prev"])
-    np.testing.assert_array_equal(a, b)
+@pytest.mark.parametrize("which", ["trained", "trained_palm"])
+def test_save_load_round_trip(which, request, tmp_path):
+    model = request.getfixturevalue(which)
+    path = model.save(tmp_path / "m.pt")
+    loaded = MLPPredictor.load(path)
+    assert loaded.config == model.config and loaded.iteration == model.iteration
+    assert loaded.history == model.history
+    objects, hands = _episode(seed=4, steps=30)
+    np.testing.assert_array_equal(model.track(objects[0], hands), loaded.track(objects[0], hands))
     assert not list(tmp_path.glob(".*tmp*"))  # no temp files left behind
 
 
@@ -267,7 +407,10 @@ def _train_script():
 def test_train_script_resume_equals_uninterrupted(pairs, tmp_path):
     script = _train_script()
     common = ["--data", str(pairs), "--seed", "0", "--checkpoint-every", "100"]
-    common += ["--eval-every", "50", "--device", "cpu", "--no-progress"]
+    common += ["--eval-every", "50", "--device", "cpu", "--no-progress", "--inputs", "palm",
+               "--update", "rotvec", "--loss", "geodesic", "--sigma", "auto", "--noise",
+               "0.002", "0.03", "--unroll", "2", "--hidden", "128", "128", "--batch-size",
+               "16"]  # fmt: skip
     full = script.main([*common, "--out", str(tmp_path / "full"), "--iterations", "200"])
     out = tmp_path / "split"
     script.main([*common, "--out", str(out), "--iterations", "100"])
@@ -276,18 +419,11 @@ def test_train_script_resume_equals_uninterrupted(pairs, tmp_path):
     assert _same_weights(full, resumed)
     strip = [{k: h[k] for k in ("iteration", "train_loss", "val_loss")} for h in full.history]
     assert strip == [{k: h[k] for k in strip[0]} for h in resumed.history]
-    for name in (
-        "ckpt_iter100.pt",
-        "ckpt_iter200.pt",
-        "last.pt",
-        "log.csv",
-        "log.json",
-        "loss.png",
-    ):
+    for name in ("ckpt_iter100.pt", "ckpt_iter200.pt", "last.pt", "log.csv", "log.json",
+                 "loss.png", "config.json"):  # fmt: skip
         assert (out / name).is_file(), name
     lines = (out / "log.csv").read_text().splitlines()
-    assert lines[0] == "iteration,train_loss,val_loss,seconds" and len(lines) == 5
-    last = MLPPredictor.load(out / "last.pt")
-    a = last.predict_batch(np.zeros((1, 24)), np.full((1, 24), 0.1), geometry.IDENTITY_POSE[None])
-    b = full.predict_batch(np.zeros((1, 24)), np.full((1, 24), 0.1), geometry.IDENTITY_POSE[None])
-    np.testing.assert_array_equal(a, b)
+    assert lines[0].startswith("iteration,train_loss,val_loss,val_pos_mm") and len(lines) == 5
+    with pytest.raises(InvalidArgumentError, match="other options"):
+        script.main([*common[:-2], "--batch-size", "8", "--out", str(out), "--iterations", "300",
+                     "--resume"])  # fmt: skip

@@ -52,15 +52,22 @@ DEFAULT_CAMERA_CONFIG = {
 
 @dataclasses.dataclass(frozen=True)
 class HandObject:
-    """An object of Gym's hand-manipulation scenes: its MJCF file in gymnasium-robotics."""
+    """An object of Gym's hand-manipulation scenes: its MJCF file in gymnasium-robotics.
+
+    ``symmetry_axis`` is the object's axis of rotational symmetry in its body frame (unit, the
+    shape is also symmetric under flipping it end to end), or None for an object whose full
+    orientation is meaningful. The egg is an ellipsoid (0.03, 0.03, 0.04) m and the pen a
+    capsule along z: a spin about z cannot be told from their shape.
+    """
 
     scene: str  # file in gymnasium_robotics/envs/assets/hand
+    symmetry_axis: tuple[float, float, float] | None = None
 
 
 HAND_OBJECTS: dict[str, HandObject] = {
-    "egg": HandObject("manipulate_egg.xml"),
+    "egg": HandObject("manipulate_egg.xml", symmetry_axis=(0.0, 0.0, 1.0)),
     "block": HandObject("manipulate_block.xml"),
-    "pen": HandObject("manipulate_pen.xml"),
+    "pen": HandObject("manipulate_pen.xml", symmetry_axis=(0.0, 0.0, 1.0)),
 }
 
 
@@ -138,11 +145,12 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
       Gymnasium's MuJoCo envs.
 
     ``info`` holds ``object_pose`` (7,) ``[qw qx qy qz x y z]`` (world frame, m; the frame of
-    the MuJoCo body ``"object"``), ``joint_angles`` (24,) rad in :data:`HAND_JOINTS` order and
-    ``actuator_targets`` (20,) rad, the current position targets.
+    the MuJoCo body ``"object"``), ``joint_angles`` (24,) rad in :data:`HAND_JOINTS` order,
+    ``joint_velocities`` (24,) rad/s in the same order (unclipped) and ``actuator_targets``
+    (20,) rad, the position targets in force during the step that just ended.
 
     ## Version History
-    - v0: initial version.
+    - v0: initial version; ``info["joint_velocities"]`` added later (same dynamics).
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 25}
@@ -322,6 +330,7 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
         return {
             "object_pose": self._object_pose(),
             "joint_angles": self.data.qpos[:24].copy(),
+            "joint_velocities": self.data.qvel[:24].copy(),
             "actuator_targets": self.data.ctrl.copy(),
         }
 

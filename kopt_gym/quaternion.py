@@ -1,0 +1,238 @@
+"""Batched rotation and pose maths that run on numpy arrays and torch tensors alike.
+
+:mod:`kopt_gym.geometry` (scipy ``Rotation``) is the project's reference for poses; this module
+is for the places it does not suit: a per-step estimator loop, where scipy's object creation
+costs more than the maths at batch 1, and training, where the pose update must be
+differentiable (torch autograd). Every function takes ``(..., 4)`` scalar-first unit
+quaternions ``[w x y z]`` / ``(..., 7)`` poses ``[qw qx qy qz x y z]`` with any leading axes and
+returns the type it was given (numpy in, numpy out; torch in, torch out, differentiable).
+``tests/test_quaternion.py`` checks it against scipy.
+
+The continuous 6-D rotation representation is Zhou et al., "On the continuity of rotation
+representations in neural networks" (CVPR 2019): the first two columns of the rotation matrix,
+``[R00 R10 R20 R01 R11 R21]``; unlike a quaternion with ``qw >= 0`` it has no jump anywhere.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "multiply",
+    "conjugate",
+    "rotate",
+    "normalize",
+    "canonical",
+    "to_matrix",
+    "to_sixd",
+    "from_rotvec",
+    "to_rotvec",
+    "angle_between",
+    "axis_angle_between",
+    "compose",
+    "inverse",
+    "relative",
+]
+
+# Hamilton product a b = L(a) b with L(a) linear in a: L(a) = (a @ _LEFT).reshape(4, 4).
+_HAMILTON = np.zeros((4, 4, 4))  # (a b)_i = sum_jk _HAMILTON[i, j, k] a_j b_k
+for _i, _j, _k, _s in [
+    (0, 0, 0, 1), (0, 1, 1, -1), (0, 2, 2, -1), (0, 3, 3, -1),
+    (1, 0, 1, 1), (1, 1, 0, 1), (1, 2, 3, 1), (1, 3, 2, -1),
+    (2, 0, 2, 1), (2, 1, 3, -1), (2, 2, 0, 1), (2, 3, 1, 1),
+    (3, 0, 3, 1), (3, 1, 2, 1), (3, 2, 1, -1), (3, 3, 0, 1),
+]:  # fmt: skip
+    _HAMILTON[_i, _j, _k] = _s
+_LEFT = _HAMILTON.transpose(1, 0, 2).reshape(4, 16)
+
+
+def _homogeneous_matrix(q: np.ndarray) -> np.ndarray:
+    """``|q|^2 R(q)`` for one quaternion: every entry a quadratic form in q."""
+    w, x, y, z = q
+    return np.array(
+        [
+            [w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z],
+        ]
+    )
+
+
+# R(q) as a linear map of the outer product q q^T (16,) -> (9,) for unit q (polarisation of
+# the quadratic forms): a couple of matrix products instead of dozens of tiny array operations,
+# which dominate the cost at batch 1 (numpy) and in small training batches (torch).
+_EYE = np.eye(4)
+_ROTATION = np.zeros((4, 4, 9))
+for _j in range(4):
+    for _k in range(4):
+        _m = _homogeneous_matrix(_EYE[_j]) if _j == _k else (
+            _homogeneous_matrix(_EYE[_j] + _EYE[_k]) - _homogeneous_matrix(_EYE[_j])
+            - _homogeneous_matrix(_EYE[_k])
+        ) / 2  # fmt: skip
+        _ROTATION[_j, _k] = _m.reshape(9)
+_ROTATION = _ROTATION.reshape(16, 9)
+_SIXD = _ROTATION[:, [0, 3, 6, 1, 4, 7]]  # (16, 6): the first two columns of R
+_TABLES = {"left": _LEFT, "rotation": _ROTATION, "sixd": _SIXD}
+_TINY = 1e-24  # inside square roots: keeps autograd finite at exactly zero rotation
+
+
+def _xp(x: Any):
+    """The array namespace of ``x`` (numpy or torch); torch is imported only if used."""
+    if type(x).__module__.startswith("torch"):
+        import torch
+
+        return torch
+    return np
+
+
+def _constant(table: np.ndarray, like: Any):
+    """``table`` as an array of ``like``'s kind, dtype and device."""
+    if type(like).__module__.startswith("torch"):
+        import torch
+
+        return torch.as_tensor(table, dtype=like.dtype, device=like.device)
+    return table.astype(like.dtype, copy=False) if like.dtype.kind == "f" else table
+
+
+_TORCH_TABLES: dict[tuple[str, Any, Any], Any] = {}
+
+
+def _table(name: str, like: Any):
+    """The module constant ``name`` as an array like ``like`` (torch copies are cached: the
+    per-step training loop would otherwise copy it on every call)."""
+    table = _TABLES[name]
+    if type(like).__module__.startswith("torch"):
+        key = (name, like.dtype, like.device)
+        if key not in _TORCH_TABLES:
+            _TORCH_TABLES[key] = _constant(table, like)
+        return _TORCH_TABLES[key]
+    return _constant(table, like)
+
+
+def _cross(a, b):  # used off the per-step path only
+    xp = _xp(a)
+    return xp.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
+
+
+def multiply(a, b):
+    """Hamilton product ``a b`` of ``(..., 4)`` quaternions (broadcast)."""
+    left = (a @ _table("left", a)).reshape(*a.shape[:-1], 4, 4)  # L(a): a b = L(a) b
+    return (left @ b[..., None])[..., 0]
+
+
+def conjugate(q):
+    """``[w, -x, -y, -z]``: the inverse rotation of a unit quaternion."""
+    xp = _xp(q)
+    return xp.concatenate([q[..., :1], -q[..., 1:]], axis=-1)
+
+
+def rotate(q, v):
+    """Rotate ``(..., 3)`` vectors by ``(..., 4)`` unit quaternions: ``R(q) v`` (broadcast)."""
+    return (to_matrix(q) @ v[..., None])[..., 0]
+
+
+def normalize(q):
+    """Unit quaternions ``q / |q|`` (``(..., 4)``)."""
+    return q / ((q * q).sum(-1)[..., None] + _TINY) ** 0.5
+
+
+def canonical(q):
+    """Quaternions flipped to ``w >= 0`` (q and -q are the same rotation)."""
+    xp = _xp(q)
+    return xp.where(q[..., :1] < 0, -q, q)
+
+
+def _outer(q):
+    return (q[..., :, None] * q[..., None, :]).reshape(*q.shape[:-1], 16)
+
+
+def to_matrix(q):
+    """Rotation matrices ``(..., 3, 3)`` of unit quaternions ``(..., 4)``."""
+    return (_outer(q) @ _table("rotation", q)).reshape(*q.shape[:-1], 3, 3)
+
+
+def to_sixd(q):
+    """The continuous 6-D representation ``(..., 6)``: the first two columns of ``R(q)``,
+    ``[R00 R10 R20 R01 R11 R21]``."""
+    return _outer(q) @ _table("sixd", q)
+
+
+def from_rotvec(r):
+    """Unit quaternions of rotation vectors ``(..., 3)`` (axis times angle, rad): the exponential.
+
+    The angle is ``sqrt(|r|^2 + 1e-24)``, so ``sin(θ/2)/θ`` and its gradient stay finite (and
+    exact to 1e-12 rad) at the identity.
+    """
+    xp = _xp(r)
+    theta = ((r * r).sum(-1)[..., None] + _TINY) ** 0.5
+    half = theta / 2
+    return xp.concatenate([xp.cos(half), (xp.sin(half) / theta) * r], axis=-1)
+
+
+def to_rotvec(q):
+    """Rotation vectors ``(..., 3)`` (angle in [0, π] rad times axis) of quaternions: the log."""
+    xp = _xp(q)
+    q = canonical(q)
+    s2 = (q[..., 1:] * q[..., 1:]).sum(-1)[..., None]
+    s = (s2 + _TINY) ** 0.5
+    angle = 2.0 * xp.arctan2(s, q[..., :1])
+    small = s2 < 1e-16
+    safe = xp.where(small, xp.ones_like(s), s)
+    # angle / s -> 2 / w as s -> 0 (w ~ 1)
+    scale = xp.where(small, 2.0 / q[..., :1], angle / safe)
+    return scale * q[..., 1:]
+
+
+def angle_between(a, b):
+    """Geodesic angle (rad, in [0, π]) between the rotations of ``(..., 4)`` quaternions."""
+    xp = _xp(a)
+    d = multiply(conjugate(a), b)
+    s = ((d[..., 1:] * d[..., 1:]).sum(-1) + _TINY) ** 0.5
+    return 2.0 * xp.arctan2(s, xp.abs(d[..., 0]))
+
+
+def axis_angle_between(a, b, axis, head_tail: bool = True):
+    """Angle (rad) between a body axis ``(3,)`` under rotations ``a`` and ``b`` ``(..., 4)``.
+
+    For an object symmetric about ``axis`` it is the symmetry-aware rotation error: spins about
+    the axis cost nothing. With ``head_tail`` the axis is also symmetric end to end (an ellipsoid,
+    a capsule), so the angle is in [0, π/2].
+    """
+    xp = _xp(a)
+    e = _constant(np.asarray(axis, dtype=float), a)
+    ua, ub = rotate(a, e), rotate(b, e)
+    cos = (ua * ub).sum(-1)
+    sin = ((_cross(ua, ub) ** 2).sum(-1) + _TINY) ** 0.5
+    if head_tail:
+        cos = xp.abs(cos)
+    return xp.arctan2(sin, cos)
+
+
+def compose(a, b):
+    """Pose product ``T^{W,A} T^{A,B}`` of ``(..., 7)`` poses (broadcast)."""
+    xp = _xp(a)
+    qa = a[..., :4]
+    return xp.concatenate([multiply(qa, b[..., :4]), a[..., 4:] + rotate(qa, b[..., 4:])], -1)
+
+
+def inverse(a):
+    """``(T^{W,A})^{-1}`` of ``(..., 7)`` poses."""
+    xp = _xp(a)
+    qi = conjugate(a[..., :4])
+    return xp.concatenate([qi, -rotate(qi, a[..., 4:])], axis=-1)
+
+
+def relative(a, b):
+    """``T^{A,B} = (T^{W,A})^{-1} T^{W,B}``: pose of B in A's frame."""
+    xp = _xp(a)
+    qi = conjugate(a[..., :4])
+    return xp.concatenate([multiply(qi, b[..., :4]), rotate(qi, b[..., 4:] - a[..., 4:])], axis=-1)

@@ -1,0 +1,101 @@
+"""kopt_gym.quaternion against scipy's Rotation (the reference), numpy against torch, and its
+gradients where training needs them (at and around the identity)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from kopt_gym import geometry
+from kopt_gym import quaternion as Q
+
+RNG = np.random.default_rng(0)
+A = Rotation.random(50, rng=1)
+B = Rotation.random(50, rng=2)
+QA, QB = A.as_quat(scalar_first=True), B.as_quat(scalar_first=True)
+V = RNG.normal(size=(50, 3))
+
+
+def same_rotation(q, r: Rotation) -> None:
+    np.testing.assert_allclose(Q.canonical(q), Q.canonical(r.as_quat(scalar_first=True)),
+                               atol=1e-12)  # fmt: skip
+
+
+def test_products_and_rotations_match_scipy():
+    same_rotation(Q.multiply(QA, QB), A * B)
+    np.testing.assert_allclose(Q.rotate(QA, V), A.apply(V), atol=1e-12)
+    np.testing.assert_allclose(Q.to_matrix(QA), A.as_matrix(), atol=1e-12)
+    same_rotation(Q.conjugate(QA), A.inv())
+    mat = A.as_matrix()
+    np.testing.assert_allclose(Q.to_sixd(QA), np.concatenate([mat[:, :, 0], mat[:, :, 1]], 1),
+                               atol=1e-12)  # fmt: skip
+    # q and -q: the same rotation, the same 6-D representation (no jump at qw = 0)
+    np.testing.assert_allclose(Q.to_sixd(-QA), Q.to_sixd(QA), atol=1e-12)
+
+
+def test_rotation_vectors_match_scipy_including_tiny_angles():
+    vecs = np.concatenate([V, 1e-9 * V[:5], np.zeros((1, 3))])
+    same_rotation(Q.from_rotvec(vecs), Rotation.from_rotvec(vecs))
+    np.testing.assert_allclose(Q.to_rotvec(QA), A.as_rotvec(), atol=1e-10)
+    np.testing.assert_allclose(Q.to_rotvec(Q.from_rotvec(vecs[:50] * 0.5)), vecs[:50] * 0.5,
+                               atol=1e-10)  # fmt: skip
+
+
+def test_angles_match_geometry():
+    pa, pb = geometry.make_pose(QA, V), geometry.make_pose(QB, V)
+    np.testing.assert_allclose(Q.angle_between(QA, QB), geometry.rotation_error(pa, pb),
+                               atol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(Q.angle_between(QA, -QA), 0, atol=1e-7)
+    # a spin about the axis costs nothing; a tilt costs its angle; end to end is symmetric
+    spin = Rotation.from_rotvec([0, 0, 1.3]).as_quat(scalar_first=True)
+    tilt = Rotation.from_rotvec([0.4, 0, 0]).as_quat(scalar_first=True)
+    flip = Rotation.from_rotvec([np.pi, 0, 0]).as_quat(scalar_first=True)
+    ident = np.array([1.0, 0, 0, 0])
+    got = Q.axis_angle_between(ident, np.stack([spin, tilt, flip]), (0, 0, 1))
+    np.testing.assert_allclose(got, [0, 0.4, 0], atol=1e-7)
+    assert Q.axis_angle_between(ident, flip, (0, 0, 1), head_tail=False) == pytest.approx(np.pi)
+
+
+def test_pose_products_match_geometry():
+    pa, pb = geometry.make_pose(QA, V), geometry.make_pose(QB, -V)
+    for ours, ref in (
+        (Q.compose(pa, pb), geometry.compose(pa, pb)),
+        (Q.inverse(pa), geometry.inverse(pa)),
+        (Q.relative(pa, pb), geometry.relative(pa, pb)),
+    ):
+        np.testing.assert_allclose(ours[:, 4:], ref[:, 4:], atol=1e-12)
+        np.testing.assert_allclose(Q.canonical(ours[:, :4]), Q.canonical(ref[:, :4]), atol=1e-12)
+
+
+def test_torch_gives_the_numpy_values():
+    for fn, args in (
+        (Q.multiply, (QA, QB)),
+        (Q.rotate, (QA, V)),
+        (Q.to_sixd, (QA,)),
+        (Q.from_rotvec, (V,)),
+        (Q.to_rotvec, (QA,)),
+        (Q.angle_between, (QA, QB)),
+    ):
+        ours = fn(*(torch.as_tensor(a) for a in args))
+        assert isinstance(ours, torch.Tensor)
+        np.testing.assert_allclose(ours.numpy(), fn(*args), atol=1e-12)
+
+
+def test_gradients_are_finite_and_right_at_the_identity():
+    def f(r):
+        q = Q.from_rotvec(r)
+        return Q.angle_between(q, torch.tensor([1.0, 0, 0, 0], dtype=r.dtype)) + q[..., 1:].sum(-1)
+
+    for scale in (0.0, 1e-7, 1.0):
+        r = (scale * torch.randn(6, 3, dtype=torch.float64)).requires_grad_(True)
+        if scale > 0:
+            assert torch.autograd.gradcheck(lambda x: Q.from_rotvec(x), (r,))
+        value = f(r).sum()
+        (grad,) = torch.autograd.grad(value, r)
+        assert torch.isfinite(grad).all()
+    # d q_xyz / d r at the identity is I / 2
+    r = torch.zeros(1, 3, dtype=torch.float64, requires_grad=True)
+    jac = torch.autograd.functional.jacobian(lambda x: Q.from_rotvec(x)[0, 1:], r)[:, 0]
+    np.testing.assert_allclose(jac.numpy(), 0.5 * np.eye(3), atol=1e-12)
