@@ -199,7 +199,8 @@ class RegressionEstimator(InHandEstimator):
         """Least squares on ``rows`` of pairs (a PairDataset or a dict of its arrays)."""
         fitted = fit_regressions(data, rows, (self.degree,), self.encoding, self.ridge,
                                  self.kinematics)[self.degree]  # fmt: skip
-        self.__dict__.update(fitted.__dict__)
+        for k in ("weights", "x_mean", "x_std", "t_mean", "t_std"):
+            setattr(self, k, getattr(fitted, k))
         return self
 
     def _states(self, pairs: Mapping[str, np.ndarray], object_prev: np.ndarray):
@@ -254,8 +255,9 @@ class RegressionEstimator(InHandEstimator):
     @classmethod
     def load(cls, path: str | os.PathLike) -> RegressionEstimator:
         config, arrays = load_checkpoint(path, cls.kind, _VERSION)
-        model = RegressionEstimator(
-            config["degree"], config["inputs"], config["update"], tuple(config["extras"]),
+        model = _regression(
+            config["degree"], Encoding(config["inputs"], config["update"],
+                                       tuple(config["extras"])),
             config["ridge"], _kinematics_from(arrays),
         )  # fmt: skip
         for k in ("weights", "x_mean", "x_std", "t_mean", "t_std"):
@@ -279,6 +281,17 @@ class PolynomialRegression(RegressionEstimator):
         if degree not in DEGREES[1:]:
             raise InvalidArgumentError(f"degree must be 2, 3, 4 or 5, got {degree}")
         super().__init__(degree, inputs, update, ridge=ridge, **kwargs)
+
+
+def _regression(
+    degree: int, encoding: Encoding, ridge: float, kinematics: PalmKinematics | None
+) -> RegressionEstimator:
+    """A :class:`LinearRegression` (degree 1) or :class:`PolynomialRegression`."""
+    kwargs = dict(inputs=encoding.inputs, update=encoding.update, ridge=ridge,
+                  extras=encoding.extras, kinematics=kinematics)  # fmt: skip
+    if degree == 1:
+        return LinearRegression(**kwargs)
+    return PolynomialRegression(degree, **kwargs)
 
 
 def _chunks(data: Any, rows: np.ndarray, fields: tuple[str, ...]):
@@ -369,8 +382,7 @@ def fit_regressions(
     out = {}
     for d in degrees:
         w = 1 + n_terms(encoding.feature_dim, d)
-        est = RegressionEstimator(d, encoding.inputs, encoding.update, encoding.extras, ridge,
-                                  top.kinematics)  # fmt: skip
+        est = _regression(d, encoding, ridge, top.kinematics)
         est.x_mean, est.x_std = top.x_mean, top.x_std
         est.t_mean, est.t_std = top.t_mean[: w - 1], top.t_std[: w - 1]
         penalty = ridge * n * np.eye(w)

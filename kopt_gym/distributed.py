@@ -66,6 +66,9 @@ class RayPool:
         ray = self._ray = import_ray()
         self._started = False
         if not ray.is_initialized():
+            # Ray renices its workers by +15 by default; keep the driver's niceness instead (a
+            # job started with `nice -n 15` should not end up starved at 19 behind its peers).
+            os.environ.setdefault("RAY_worker_niceness", "0")
             kwargs: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False)
             if address is None:
                 kwargs["num_cpus"] = int(workers)

@@ -33,6 +33,7 @@ __all__ = [
     "collect_hand_pairs",
     "CollectionProgress",
     "HandEpisodeWorker",
+    "collection_scaling",
 ]
 
 HAND_ENV_ID = "kopt_gym/ShadowHandTrack-v0"
@@ -239,4 +240,42 @@ def collect_hand_pairs(
         "workers": workers,
         "restarts": restarts,
         "path": str(Path(out_path)),
+    }
+
+
+def collection_scaling(
+    pairs: int,
+    worker_counts: tuple[int, ...] = (1, 2),
+    backend: str = "ray",
+    object_name: str = "egg",
+    seed: int = 0,
+    ray_address: str | None = None,
+    episodes_per_task: int = 10,
+    episode_steps: int = 100,
+    progress: bool = False,
+) -> dict[str, Any]:
+    """pairs/s of the same collection of ``pairs`` pairs with each number of workers, one after
+    the other in this call (temporary files); ``speedup`` is the last count's steady pairs/s
+    over the first's (linear scaling: the ratio of the worker counts)."""
+    import tempfile
+
+    runs = {}
+    load = os.getloadavg()
+    with tempfile.TemporaryDirectory() as tmp:
+        for workers in worker_counts:
+            runs[str(workers)] = collect_hand_pairs(
+                Path(tmp) / f"scaling_{workers}.h5", pairs=pairs, object_name=object_name,
+                episode_steps=episode_steps, seed=seed, workers=workers, resume=False,
+                progress=progress, backend=backend, ray_address=ray_address,
+                episodes_per_task=episodes_per_task,
+            )  # fmt: skip
+    first, last = runs[str(worker_counts[0])], runs[str(worker_counts[-1])]
+    return {
+        "backend": backend,
+        "pairs": pairs,
+        "runs": runs,
+        "speedup": last["steady_pairs_per_s"] / first["steady_pairs_per_s"],
+        "ideal_speedup": worker_counts[-1] / worker_counts[0],
+        "load_average_before": list(load),
+        "cpu_count": os.cpu_count(),
     }

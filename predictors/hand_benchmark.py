@@ -1,280 +1,283 @@
-"""Evaluation of in-hand pose estimators on held-out episodes (``scripts/bench_track.py``).
+"""The in-hand tracking benchmark behind ``scripts/bench_track.py``: data, conditions, jobs,
+tables and goals.
 
-* :func:`held_out_episodes`: up to ``limit`` held-out episodes of at most ``steps`` steps,
-  **whatever their length**: an episode whose object fell off the palm after ``T_i < steps``
-  steps is kept and counts at every horizon up to its drop (arrays are NaN-padded beyond it).
-* :func:`track_episodes`: open-loop tracking from the true first pose (each estimate fed back,
-  never the true pose) and teacher-forced one-step estimates, batched over episodes.
-* :func:`horizon_errors`: per horizon, the median, IQR and a bootstrap 95 % interval of the
-  median over the episodes still running, of position (mm), full rotation (deg), symmetry-aware
-  rotation (deg: the symmetry-axis angle for the egg and pen, the full rotation for the block)
-  and ADD-S (mm); a diverged estimate counts as an infinite error.
-* :func:`latency`: time per estimate at batch 1 on the calling thread (repeats, median and
-  spread), :func:`batched_cost` per hand at larger batches, :func:`env_step_ms` the env's own
-  step in the same run.
+Per object (egg, block, pen) a pair file is collected if missing (``pairs_<object>.h5``; the
+local process pool or Ray). Whole episodes are held out (``split_by_episode(0.1, seed)``); the
+MLPs and the baselines are fitted on the same training rows and evaluated on the same held-out
+episodes (:mod:`predictors.hand_evaluation`).
+
+Conditions (MLP runs, each resumable in its own folder; a 5k-iteration checkpoint of the
+report's model is evaluated too, as in its Figs. 9-15):
+
+* ``mlp_report``: the report's model, the faithful condition: world 7-D pose input, additive
+  update, smooth L1 with sigma 0.3, one-step (teacher-forced) training;
+* ``mlp_palm``: palm-frame input with the 6-D rotation, rotation-vector update, geodesic loss,
+  Huber-scaled smooth L1 (``sigma="auto"``), still one-step;
+* ``mlp_palm_noise``: + noise injection on the previous pose;
+* ``mlp_palm_unroll``: + unrolled multi-step training (noise kept);
+* ``mlp_palm_unroll_vt``: + joint velocities and actuator targets as inputs;
+* the data-size curve: ``mlp_palm_unroll_vt`` on the first 0.1 M and 1 M training pairs (the
+  full set is the 10 M run); block and pen: ``mlp_report`` and ``mlp_palm_unroll_vt``.
+
+Every condition trains for the same number of iterations (50k by default, half the report's
+100k, to keep the run practical on two cores) on the same number of (pair, step) evaluations
+per iteration (128, the report's batch; unrolled runs train one step at a time for the first
+three quarters of the iterations, then on 128 / k sequences of k = 8 steps).
+
+Baselines: constant pose, rigid grasp, linear and polynomial (degree 2-5, the same term
+structure at every degree) ridge regressions on the palm encoding, on all training rows.
+
+Jobs run one after the other in this process, on a local process pool (``workers``), or on
+Ray actors (``ray``; the data folder must be visible to every node).
 """
 
 from __future__ import annotations
 
+import concurrent.futures
+import dataclasses
+import json
+import multiprocessing
 import time
-from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
-import gymnasium as gym
 import numpy as np
-from scipy import stats
 
-from kopt_gym import metrics
+from kopt_gym.envs.shadow_hand import HAND_OBJECTS
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.hand_pairs import PairDataset
-from predictors.pose_estimator import HandReading, InHandEstimator
+from kopt_gym.hand_collection import HAND_ENV_ID
+from kopt_gym.io import atomic_path, to_jsonable
 
 __all__ = [
-    "Episodes",
-    "HORIZONS",
-    "held_out_episodes",
-    "track_episodes",
-    "horizon_errors",
-    "error_curve",
-    "paired_test",
-    "latency",
-    "batched_cost",
-    "env_step_ms",
+    "Settings",
+    "DEFAULT",
+    "QUICK",
+    "MLP_CONDITIONS",
+    "BEST",
+    "jobs",
+    "run_job",
+    "run_jobs",
+    "GOALS",
 ]
 
 HORIZONS = (1, 10, 50, 100)
-METRICS = ("pos_mm", "rot_deg", "rot_sym_deg", "adds_mm")
+GOALS = {"pos_mm": 10.0, "rot_sym_deg": 5.7, "latency_ms": 0.2}
+UNROLL = 8  # steps per training sequence of the unrolled conditions
+UNROLL_SHARE = 0.25  # the last quarter of the iterations unrolled, after a one-step warm-up
+NOISE = (0.004, 0.08)  # m, rad: maxima of the injected previous-pose error (see the README)
+_PALM = dict(inputs="palm", update="rotvec", loss="geodesic", sigma="auto")
+_UNROLLED = dict(_PALM, noise=NOISE, unroll=UNROLL, batch_size=128 // UNROLL)
+MLP_CONDITIONS: dict[str, dict[str, Any]] = {
+    "mlp_report": {},
+    "mlp_palm": dict(_PALM),
+    "mlp_palm_noise": dict(_PALM, noise=NOISE),
+    "mlp_palm_unroll": dict(_UNROLLED),
+    "mlp_palm_unroll_vt": dict(_UNROLLED, extras=("velocities", "targets")),
+}
+BEST = "mlp_palm_unroll_vt"  # the configuration of the data-size curve and the other objects
+BASELINES = ("constant", "rigid_grasp", "linear", "poly2", "poly3", "poly4", "poly5")
 
 
-@dataclass
-class Episodes:
-    """Held-out episodes, NaN-padded to ``steps + 1`` frames.
+@dataclasses.dataclass(frozen=True)
+class Settings:
+    """Sizes of a benchmark run."""
 
-    Attributes:
-        hands: readings with arrays ``(E, steps + 1, ...)`` (joints, velocities, targets).
-        poses: ``(E, steps + 1, 7)`` true object world poses.
-        lengths: ``(E,)`` steps of each episode (``< steps`` when the object was dropped).
-    """
-
-    hands: HandReading
-    poses: np.ndarray
-    lengths: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.lengths)
-
-    @property
-    def dropped(self) -> int:
-        return int((self.lengths < self.poses.shape[1] - 1).sum())
+    pairs: dict[str, int]  # pairs to collect per object
+    iterations: int  # training iterations of every MLP
+    early: int  # the report model's early checkpoint (5k in the report)
+    episodes: int  # held-out episodes evaluated per object
+    sizes: tuple[int, ...]  # training pairs of the data-size curve (besides the full set)
+    scaling_pairs: int  # pairs per worker count of the 1-vs-2-worker collection measurement
+    latency_calls: int = 1000
+    latency_repeats: int = 7
 
 
-def held_out_episodes(
-    dataset: PairDataset, rows: np.ndarray, steps: int = 100, limit: int = 200
-) -> Episodes:
-    """The first ``limit`` episodes among ``rows`` (their whole episodes), up to ``steps``
-    steps each, dropped ones included (NaN beyond their end)."""
-    ids = dataset.episode_ids[np.asarray(rows, dtype=np.int64)]
-    chosen = np.unique(ids)[:limit]
-    if len(chosen) == 0:
-        raise InvalidArgumentError("no held-out episodes: hold out a fraction of the episodes")
-    sel = np.flatnonzero(np.isin(dataset.episode_ids, chosen))
-    data = dataset.read(sel)
-    fields = {"joints": 24, "velocities": 24}
-    e, width = len(chosen), steps + 1
-    arrays = {k: np.full((e, width, w), np.nan) for k, w in fields.items()}
-    arrays["targets"] = np.full((e, width, 20), np.nan)
-    poses = np.full((e, width, 7), np.nan)
-    lengths = np.zeros(e, dtype=np.int64)
-    extras = dataset.has_extras
-    order = np.searchsorted(chosen, data["episode"])
-    for i in range(e):
-        rows_i = np.flatnonzero(order == i)
-        rows_i = rows_i[np.argsort(data["step"][rows_i])][:steps]
-        n = len(rows_i)
-        lengths[i] = n
-        arrays["joints"][i, 0] = data["joints_prev"][rows_i[0]]
-        arrays["joints"][i, 1 : n + 1] = data["joints"][rows_i]
-        poses[i, 0] = data["object_prev"][rows_i[0]]
-        poses[i, 1 : n + 1] = data["object"][rows_i]
-        if extras:
-            arrays["velocities"][i, 0] = data["velocities_prev"][rows_i[0]]
-            arrays["velocities"][i, 1 : n + 1] = data["velocities"][rows_i]
-            arrays["targets"][i, 1 : n + 1] = data["targets"][rows_i]
-            arrays["targets"][i, 0] = data["targets"][rows_i[0]]  # unused (no step into 0)
-    hands = HandReading(arrays["joints"], arrays["velocities"] if extras else None,
-                        arrays["targets"] if extras else None)  # fmt: skip
-    return Episodes(hands, poses, lengths)
+DEFAULT = Settings(pairs={"egg": 10_000_000, "block": 1_000_000, "pen": 1_000_000},
+                   iterations=50_000, early=5_000, episodes=200, sizes=(100_000, 1_000_000),
+                   scaling_pairs=20_000)  # fmt: skip
+QUICK = Settings(pairs={"egg": 30_000, "block": 12_000, "pen": 12_000}, iterations=1_200,
+                 early=300, episodes=40, sizes=(10_000,), scaling_pairs=2_000,
+                 latency_calls=300, latency_repeats=3)  # fmt: skip
 
 
-def _alive(episodes: Episodes) -> np.ndarray:
-    """``(E, T+1)``: whether each episode still runs at each frame."""
-    return np.arange(episodes.poses.shape[1])[None] <= episodes.lengths[:, None]
+def size_label(pairs: int) -> str:
+    """``100000 -> "0.1M"``, ``1000000 -> "1M"``."""
+    return f"{pairs / 1e6:g}M"
 
 
-def track_episodes(estimator: InHandEstimator, episodes: Episodes) -> tuple[np.ndarray, ...]:
-    """Open-loop and teacher-forced estimates ``(E, T+1, 7)`` (NaN after an episode's end)."""
-    with np.errstate(invalid="ignore", over="ignore"):
-        open_loop = estimator.track(episodes.poses[:, 0], episodes.hands)
-        forced = np.full_like(episodes.poses, np.nan)
-        forced[:, 0] = episodes.poses[:, 0]
-        for t in range(1, episodes.poses.shape[1]):
-            forced[:, t] = estimator.predict_batch(
-                episodes.hands.take((slice(None), t - 1)), episodes.hands.take((slice(None), t)),
-                episodes.poses[:, t - 1],
-            )  # fmt: skip
-    alive = _alive(episodes)
-    open_loop[~alive] = np.nan
-    forced[~alive] = np.nan
-    return open_loop, forced
+def model_options(name: str, iterations: int) -> dict[str, Any]:
+    """MLPPredictor options of a condition trained for ``iterations``."""
+    options = dict(MLP_CONDITIONS[name])
+    if options.get("unroll", 1) > 1:
+        options["unroll_from"] = int(round(iterations * (1 - UNROLL_SHARE)))
+    return options
 
 
-def _frame_errors(truth: np.ndarray, pred: np.ndarray, points, axis) -> dict[str, np.ndarray]:
-    """Per-frame errors ``(F,)`` of finite predictions."""
+def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> list[dict]:
+    """The benchmark's jobs (plain dicts, so they travel to worker processes and Ray)."""
+    out_jobs = []
+    for obj, path in data.items():
+        names = list(MLP_CONDITIONS) if obj == "egg" else ["mlp_report", BEST]
+        for name in names:
+            evaluate = [settings.iterations]
+            if name == "mlp_report":
+                evaluate.insert(0, settings.early)
+            out_jobs.append(dict(kind="mlp", object=obj, name=name, data=str(path),
+                                 run=str(out / obj / name),
+                                 model=model_options(name, settings.iterations),
+                                 iterations=settings.iterations, evaluate=evaluate,
+                                 train_pairs=None, seed=seed,
+                                 episodes=settings.episodes))  # fmt: skip
+        if obj == "egg":
+            for pairs in settings.sizes:
+                label = f"{BEST}_{size_label(pairs)}"
+                out_jobs.append(dict(kind="mlp", object=obj, name=label, data=str(path),
+                                     run=str(out / obj / label),
+                                     model=model_options(BEST, settings.iterations),
+                                     iterations=settings.iterations,
+                                     evaluate=[settings.iterations], train_pairs=pairs,
+                                     seed=seed, episodes=settings.episodes))  # fmt: skip
+        out_jobs.append(dict(kind="baselines", object=obj, data=str(path),
+                             run=str(out / obj / "baselines"), seed=seed,
+                             episodes=settings.episodes))  # fmt: skip
+
+    # longest first, so a pool ends together: unrolled runs cost the most, then the egg's
+    # normal equations over every training row
+    def cost(job: dict) -> float:
+        if job["kind"] == "baselines":
+            return 1.5 if job["object"] == "egg" else 0.5
+        return 2.0 + (job["object"] == "egg") if job["model"].get("unroll", 1) > 1 else 1.0
+
+    return sorted(out_jobs, key=lambda j: -cost(j))
+
+
+def _checkpoint(job: dict, iterations: int) -> Path:
+    return Path(job["run"]) / f"ckpt_iter{iterations}.pt"
+
+
+def model_files(job: dict) -> dict[str, Path]:
+    """Evaluated model name -> its saved estimator."""
+    if job["kind"] == "baselines":
+        return {name: Path(job["run"]) / f"{name}.npz" for name in BASELINES}
+    final = job["evaluate"][-1]
     return {
-        "pos_mm": metrics.position_error_mm(truth, pred),
-        "rot_deg": metrics.rotation_error_deg(truth, pred),
-        "rot_sym_deg": metrics.symmetric_rotation_error_deg(truth, pred, axis),
-        "adds_mm": metrics.adds_mm(truth, pred, points),
+        (job["name"] if it == final else f"{job['name']}@{it // 1000}k"): _checkpoint(job, it)
+        for it in job["evaluate"]
     }
 
 
-def _median_ci(v: np.ndarray, rng: np.random.Generator, n: int = 1000) -> list[float]:
-    """Bootstrap 95 % interval of the median (inf-safe: percentiles by rank)."""
-    if len(v) < 2:
-        return [float("nan"), float("nan")]
-    boot = np.sort(v[rng.integers(0, len(v), (n, len(v)))], axis=1)[:, len(v) // 2]
-    return [float(x) for x in np.percentile(boot, [2.5, 97.5], method="nearest")]
+def _evaluate_context(job: dict):
+    import gymnasium as gym
 
+    from kopt_gym.collision import SurfacePoints
+    from kopt_gym.hand_pairs import PairDataset
+    from predictors.hand_evaluation import held_out_episodes
 
-def horizon_errors(
-    episodes: Episodes,
-    pred: np.ndarray,
-    points: np.ndarray,
-    axis=None,
-    horizons=HORIZONS,
-    seed: int = 0,
-) -> dict[str, dict]:
-    """``{metric: {str(t): {median, iqr, ci, n, diverged, values}}}`` over the episodes still
-    running at ``t`` (a non-finite estimate of a running episode counts as infinite)."""
-    rng = np.random.default_rng(seed)
-    alive = _alive(episodes)
-    out: dict[str, dict] = {m: {} for m in METRICS}
-    for t in horizons:
-        run = alive[:, t]
-        ok = run & np.isfinite(pred[:, t]).all(axis=1)
-        values = {m: np.full(int(run.sum()), np.inf) for m in METRICS}
-        if ok.any():
-            errs = _frame_errors(episodes.poses[ok, t], pred[ok, t], points, axis)
-            keep = ok[run]
-            for m in METRICS:
-                values[m][keep] = errs[m]
-        for m, v in values.items():
-            q25, q50, q75 = (np.percentile(v, [25, 50, 75], method="nearest") if len(v)
-                             else (np.nan,) * 3)  # fmt: skip
-            out[m][str(t)] = {"median": float(q50), "iqr": [float(q25), float(q75)],
-                              "ci": _median_ci(v, rng), "n": int(run.sum()),
-                              "diverged": int((run & ~ok).sum()),
-                              "values": [float(x) for x in v]}  # fmt: skip
-    return out
-
-
-def error_curve(episodes: Episodes, pred: np.ndarray, metric: str = "pos_mm") -> list[float]:
-    """Median of a per-step error over the episodes running at each step (diverged: inf)."""
-    alive = _alive(episodes)
-    errors = np.full(pred.shape[:2], np.inf)
-    ok = alive & np.isfinite(pred).all(axis=2)
-    if metric != "pos_mm":
-        raise InvalidArgumentError("error_curve supports metric='pos_mm'")
-    errors[ok] = metrics.position_error_mm(episodes.poses[ok], pred[ok])
-    errors[~alive] = np.nan
-    with np.errstate(invalid="ignore"):
-        return [float(np.median(col[~np.isnan(col)])) if (~np.isnan(col)).any() else
-                float("nan") for col in errors.T]  # fmt: skip
-
-
-def paired_test(a: list[float], b: list[float]) -> dict[str, float]:
-    """Wilcoxon signed-rank test of paired per-episode errors (two-sided) and the median
-    difference ``a - b``; infinite errors (diverged) are ranked as the largest."""
-    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    big = 10 * max(
-        np.nanmax(np.where(np.isfinite(x), x, 0)), np.nanmax(np.where(np.isfinite(y), y, 0)), 1.0
-    )
-    x, y = np.where(np.isfinite(x), x, big), np.where(np.isfinite(y), y, big)
-    if len(x) < 2 or np.all(x == y):
-        return {"p": float("nan"), "median_diff": float(np.median(x - y)) if len(x) else
-                float("nan")}  # fmt: skip
-    return {"p": float(stats.wilcoxon(x, y).pvalue), "median_diff": float(np.median(x - y))}
-
-
-def latency(
-    estimator: InHandEstimator, episodes: Episodes, repeats: int = 7, calls: int = 1000
-) -> dict[str, float]:
-    """Time (ms) of one open-loop estimate at batch 1 (``predict(HandReading)``, including the
-    pose update and normalisation), over ``repeats`` runs of ``calls`` steps along a held-out
-    episode: the median of all calls, their IQR and the spread of the runs' medians."""
-    i = int(np.argmax(episodes.lengths))
-    n = int(episodes.lengths[i])
-    reading = episodes.hands.take(i)
-    steps = [reading.take(t) for t in range(n + 1)]
-    estimator.reset(episodes.poses[i, 0], steps[0])
-    for t in range(1, 51):  # warm-up
-        estimator.predict(steps[1 + (t - 1) % n])
-    times = np.empty((repeats, calls))
-    for r in range(repeats):
-        estimator.reset(episodes.poses[i, 0], steps[0])
-        for c in range(calls):
-            hand = steps[1 + c % n]
-            if c % n == 0 and c:
-                estimator.reset(episodes.poses[i, 0], steps[0])
-            start = time.perf_counter()
-            estimator.predict(hand)
-            times[r, c] = time.perf_counter() - start
-    ms = times * 1e3
-    runs = np.median(ms, axis=1)
-    q25, q50, q75 = np.percentile(ms, [25, 50, 75])
-    return {"median": float(q50), "iqr": [float(q25), float(q75)],
-            "run_medians": [float(x) for x in runs], "min_run": float(runs.min()),
-            "max_run": float(runs.max())}  # fmt: skip
-
-
-def batched_cost(
-    estimator: InHandEstimator, episodes: Episodes, batches=(1, 16, 256, 4096), steps: int = 20
-) -> dict[str, float]:
-    """Time per hand (ms) of one open-loop step for ``B`` hands at once, for each ``B``."""
-    out = {}
-    e = len(episodes)
-    live = np.flatnonzero(episodes.lengths >= steps)
-    if len(live) == 0:
-        live = np.arange(e)
-    for b in batches:
-        pick = live[np.arange(b) % len(live)]
-        hands = episodes.hands.take(pick)
-        start_pose = episodes.poses[pick, 0]
-        estimator.reset(start_pose, hands.take((slice(None), 0)))
-        estimator.predict(hands.take((slice(None), 1)))  # warm-up
-        estimator.reset(start_pose, hands.take((slice(None), 0)))
-        begin = time.perf_counter()
-        for t in range(1, steps + 1):
-            estimator.predict(hands.take((slice(None), t)))
-        out[str(b)] = float((time.perf_counter() - begin) / steps / b * 1e3)
-    return out
-
-
-def env_step_ms(env_id: str, seed: int, steps: int = 300, repeats: int = 5, **kwargs) -> dict:
-    """Median time (ms) of ``env.step`` with small random actions, repeated."""
-    env = gym.make(env_id, **kwargs)
-    env.reset(seed=seed)
-    env.action_space.seed(seed)
-    runs = []
-    for _ in range(repeats):
-        times = []
-        for _ in range(steps):
-            action = env.action_space.sample() * 0.1
-            start = time.perf_counter()
-            _, _, terminated, truncated, _ = env.step(action)
-            times.append(time.perf_counter() - start)
-            if terminated or truncated:
-                env.reset()
-        runs.append(np.median(times) * 1e3)
+    with PairDataset.open(job["data"]) as ds:
+        train, val = ds.split_by_episode(0.1, job["seed"])
+        episodes = held_out_episodes(ds, val, max(HORIZONS), job["episodes"])
+    env = gym.make(HAND_ENV_ID, object=job["object"])
+    points = SurfacePoints.from_body(env.unwrapped.model, "object", rng=job["seed"]).points
     env.close()
-    return {"median": float(np.median(runs)), "min_run": float(min(runs)),
-            "max_run": float(max(runs))}  # fmt: skip
+    return train, episodes, points
+
+
+def _fit_baselines(job: dict, train: np.ndarray) -> None:
+    from baselines.hand_regressors import ConstantPose, RigidGrasp, fit_regressions
+    from kopt_gym.hand_pairs import PairDataset
+
+    files = model_files(job)
+    ConstantPose().save(files["constant"])
+    RigidGrasp().save(files["rigid_grasp"])
+    if all(files[f"poly{d}"].is_file() for d in (2, 3, 4, 5)) and files["linear"].is_file():
+        return
+    with PairDataset.open(job["data"]) as ds:
+        fits = fit_regressions(ds, train, (1, 2, 3, 4, 5))
+    for degree, model in fits.items():
+        model.save(files["linear" if degree == 1 else f"poly{degree}"])
+
+
+def run_job(job: dict) -> dict[str, Any]:
+    """Train or fit what ``job`` needs (resuming what exists), evaluate it; returns
+    ``{"models": {name: metrics}, "seconds": ...}`` (cached in the run folder)."""
+    import torch
+
+    from predictors.hand_evaluation import error_curve, horizon_errors, track_episodes
+    from predictors.mlp_run import train_run
+    from predictors.pose_estimator import load_estimator
+
+    torch.set_num_threads(1)  # one core per job: jobs run side by side
+    run = Path(job["run"])
+    cache = run / "result.json"
+    if cache.is_file():
+        cached = json.loads(cache.read_text())
+        if cached.get("job") == to_jsonable(job):
+            return cached
+    start = time.perf_counter()
+    train, episodes, points = _evaluate_context(job)
+    if job["kind"] == "mlp":
+        if not _checkpoint(job, job["iterations"]).is_file():
+            every = min(job["evaluate"][0], 5000)
+            train_run(job["data"], run, job["model"], job["iterations"], checkpoint_every=every,
+                      eval_every=min(1000, every), seed=job["seed"], resume=True,
+                      train_pairs=job["train_pairs"], progress=False, device="cpu")  # fmt: skip
+    else:
+        run.mkdir(parents=True, exist_ok=True)
+        _fit_baselines(job, train)
+    fitted = time.perf_counter()
+    axis = HAND_OBJECTS[job["object"]].symmetry_axis
+    models = {}
+    for name, path in model_files(job).items():
+        estimator = load_estimator(path)
+        open_loop, forced = track_episodes(estimator, episodes)
+        result = horizon_errors(episodes, open_loop, points, axis, HORIZONS, job["seed"])
+        result["one_step"] = horizon_errors(episodes, forced, points, axis, HORIZONS,
+                                            job["seed"])  # fmt: skip
+        result["curve_pos_mm"] = error_curve(episodes, open_loop)
+        result["file"] = str(path)
+        result["train_seconds"] = float(getattr(estimator, "train_seconds", 0.0))
+        models[name] = result
+    out = {"job": to_jsonable(job), "models": models, "fit_seconds": fitted - start,
+           "eval_seconds": time.perf_counter() - fitted, "episodes": len(episodes),
+           "dropped": episodes.dropped, "lengths": [int(x) for x in episodes.lengths]}  # fmt: skip
+    with atomic_path(cache, ".json") as tmp:
+        tmp.write_text(json.dumps(to_jsonable(out)))
+    return out
+
+
+class BenchWorker:
+    """A Ray actor that runs benchmark jobs (one core each)."""
+
+    def run(self, job: dict) -> dict:
+        return run_job(job)
+
+
+def run_jobs(
+    job_list: list[dict], workers: int = 1, ray_address: str | None = None, use_ray: bool = False
+):
+    """Yield ``(job, result)`` as jobs finish: in this process (``workers=1``), on a local
+    process pool, or on Ray actors (``use_ray``; ``ray_address`` None starts a local instance)."""
+    if workers < 1:
+        raise InvalidArgumentError(f"workers={workers}; pass an int >= 1")
+    if use_ray:
+        from kopt_gym.distributed import RayPool
+
+        with RayPool(BenchWorker, (), workers, ray_address, in_flight=1) as pool:
+            yield from zip(job_list, pool.imap("run", job_list), strict=True)
+        return
+    if workers == 1:
+        for job in job_list:
+            yield job, run_job(job)
+        return
+    context = multiprocessing.get_context("spawn")
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+        futures = {pool.submit(run_job, job): job for job in job_list}
+        for future in concurrent.futures.as_completed(futures):
+            yield futures[future], future.result()
+
+
+def strip_values(result: Any) -> Any:
+    """``result`` without the per-episode value lists (kept out of the JSON)."""
+    if isinstance(result, dict):
+        return {k: strip_values(v) for k, v in result.items() if k != "values"}
+    return result

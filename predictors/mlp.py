@@ -22,6 +22,7 @@ Training (Adam, lr 1e-3, ``batch_size`` sequences per iteration):
 * ``unroll=k``: multi-step training. Each sequence of k consecutive steps starts from the true
   (optionally noisy) pose and feeds the network its own estimates, differentiably through the
   pose update; the loss is the mean over all k steps (backpropagation through time).
+  ``unroll_from`` trains one step at a time before that iteration (a cheaper warm-up).
 
 Loss (``loss=``): ``"smooth_l1"`` is the report's (section 5.2) on every standardised output;
 ``"geodesic"`` is smooth-L1 on the standardised position change plus smooth-L1 of the geodesic
@@ -272,6 +273,9 @@ class MLPPredictor(InHandEstimator):
         noise: ``(position m, rotation rad)`` maxima of the noise injected into the previous
             pose during training; ``(0, 0)`` for none.
         unroll: steps per training sequence (1: one-step, the report's).
+        unroll_from: train one step at a time (``batch_size * unroll`` rows per iteration, the
+            same number of pairs) until this iteration, unrolled afterwards (0: unrolled from
+            the start). The one-step warm-up costs a quarter as much per iteration.
         hidden: hidden layer widths.
         lr: Adam learning rate.
         batch_size: sequences per iteration (``batch_size * unroll`` pairs).
@@ -297,6 +301,7 @@ class MLPPredictor(InHandEstimator):
         sigma: float | str = 0.3,
         noise: tuple[float, float] = (0.0, 0.0),
         unroll: int = 1,
+        unroll_from: int = 0,
         hidden: tuple[int, ...] = (500, 500),
         lr: float = 1e-3,
         batch_size: int = 128,
@@ -325,8 +330,10 @@ class MLPPredictor(InHandEstimator):
         ):
             if int(value) < 1:
                 raise InvalidArgumentError(f"{name}={value}; pass an int >= 1")
-        if int(iterations) < 0:
-            raise InvalidArgumentError(f"iterations={iterations}; pass an int >= 0")
+        if int(iterations) < 0 or int(unroll_from) < 0:
+            raise InvalidArgumentError(
+                f"iterations={iterations}, unroll_from={unroll_from}; pass ints >= 0"
+            )
         if not lr > 0:
             raise InvalidArgumentError(f"lr={lr}; pass a positive number")
         self.config: dict[str, Any] = dict(
@@ -335,6 +342,7 @@ class MLPPredictor(InHandEstimator):
             sigma=sigma if sigma == "auto" else float(sigma),
             noise=list(noise),
             unroll=int(unroll),
+            unroll_from=int(unroll_from),
             hidden=list(hidden),
             lr=float(lr),
             batch_size=int(batch_size),
@@ -374,6 +382,15 @@ class MLPPredictor(InHandEstimator):
         if self._beta is None:
             return np.full(self._loss_width, np.nan)
         return 1.0 / np.sqrt(self._beta.cpu().numpy())
+
+    def _phases(self) -> list[tuple[int, int, int]]:
+        """``(first iteration, sequence length, sequences per batch)`` of each training phase:
+        with ``unroll_from > 0``, one-step training on ``batch_size * unroll`` rows first."""
+        cfg = self.config
+        k, bs, start = cfg["unroll"], cfg["batch_size"], cfg["unroll_from"]
+        if k == 1 or start == 0:
+            return [(0, k, bs)]
+        return [(0, 1, bs * k), (start, k, bs)]
 
     @property
     def _loss_width(self) -> int:
@@ -588,13 +605,14 @@ class MLPPredictor(InHandEstimator):
         val = self._validation(data, val_data, val_rows, max_val_rows, fields)
 
         cfg = self.config
-        length, bs, seed = cfg["unroll"], cfg["batch_size"], cfg["seed"]
-        starts = source.starts(length)
-        if len(starts) == 0:
+        seed = cfg["seed"]
+        phases = self._phases()
+        starts = {length: source.starts(length) for _, length, _ in phases}
+        if any(len(v) == 0 for v in starts.values()):
             raise InvalidArgumentError(
-                f"no run of unroll={length} consecutive steps in the training rows; lower unroll"
+                f"no run of unroll={cfg['unroll']} consecutive steps in the training rows; "
+                "lower unroll"
             )
-        per_epoch = math.ceil(len(starts) / bs)
         net, opt = self._net, self._optimizer
         net.train()
         bar = None
@@ -607,10 +625,15 @@ class MLPPredictor(InHandEstimator):
         t0 = time.perf_counter()
         try:
             while self.iteration < iterations:
-                epoch, k = divmod(self.iteration, per_epoch)
-                if batches is None or k == 0:
-                    rng = np.random.default_rng([seed, epoch])
-                    batches = source.sequences(starts, length, bs, rng, cfg["window_blocks"], k)
+                # the phase (one-step warm-up, then unrolled) and the epoch of this iteration
+                p = max(i for i, (first, _, _) in enumerate(phases) if self.iteration >= first)
+                first, length, bs = phases[p]
+                per_epoch = math.ceil(len(starts[length]) / bs)
+                epoch, k = divmod(self.iteration - first, per_epoch)
+                if batches is None or k == 0 or self.iteration == first:
+                    rng = np.random.default_rng([seed, epoch] if p == 0 else [seed, p, epoch])
+                    batches = source.sequences(starts[length], length, bs, rng,
+                                               cfg["window_blocks"], k)  # fmt: skip
                 noise_rng = np.random.default_rng([seed, self.iteration, 1])
                 loss = self._sequence_loss(next(batches), noise_rng, True)
                 opt.zero_grad(set_to_none=True)

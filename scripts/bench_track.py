@@ -1,285 +1,337 @@
-"""In-hand tracking benchmark: open-loop object tracking from Shadow-hand joint angles alone.
+"""In-hand tracking benchmark: open-loop object tracking from Shadow-hand proprioception alone.
 
-Pipeline (each stage is reused when its output exists, so a rerun resumes):
-1. pairs: ``scripts/collect_hand.py`` data (``--pairs``, default 1 million) of random hand motions;
-2. MLPs: ``scripts/train_mlp.py`` runs for both pose updates (``add``: the report's, ``se3``),
-   checkpoints at 5k and 100k iterations (the report's Figs. 9-15);
-3. evaluation on held-out episodes (split by episode): from the true initial pose, 100 steps of
-   open-loop tracking (each prediction fed back, never the true pose) and one-step
-   teacher-forced errors; position (mm), rotation (deg) and ADD-S (mm) at t = 1, 10, 50, 100,
-   median and interquartile range; the MLPs against the baselines (constant pose, rigid grasp,
-   linear, polynomial 2-5); inference latency per step at batch 1 on CPU against the env's own
-   step time measured in the same run.
+Pipeline (each stage reuses what exists, so a rerun resumes; see predictors/hand_benchmark.py):
+1. pairs per object (egg 10 M, block and pen 1 M; collected if missing, on the local process
+   pool or with --ray on Ray), and the collection's pairs/s with 1 and 2 workers measured in
+   this run (--scaling PAIRS, 0 to skip);
+2. the MLP conditions (the report's one-step model, palm-frame 6-D input with a geodesic loss,
+   + noise injection, + unrolled training, + joint velocities and actuator targets), the
+   data-size curve (0.1 M / 1 M / 10 M pairs) and the baselines (constant, rigid grasp, linear,
+   polynomial 2-5) on the same training rows, as jobs run on --workers processes or Ray actors;
+3. evaluation on held-out episodes, dropped ones counted up to their drop: 100 steps open loop
+   from the true first pose and one-step teacher-forced; position (mm), symmetry-aware rotation
+   (deg; symmetry axis for egg and pen, full rotation for the block), full rotation (deg) and
+   ADD-S (mm) at t = 1, 10, 50, 100: median, IQR, bootstrap 95 % interval, paired tests;
+4. latency per estimate at batch 1 on one CPU thread (torch and BLAS), repeated, against the
+   env step measured in the same run, and the per-hand cost of batched estimates.
 
-Prints a markdown table and the goals, writes JSON and an error-vs-step plot.
+Prints markdown tables and the goals, writes JSON and plots (error vs time, data-size curve).
 
 Examples:
     python scripts/bench_track.py --quick
-    python scripts/bench_track.py --json runs/bench_track.json
+    python scripts/bench_track.py --data-dir runs/hand --json runs/bench_track.json --seed 0
+    python scripts/bench_track.py --ray --workers 2    # jobs and missing data on Ray
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 
 import kopt_gym
-from baselines.hand_regressors import (
-    ConstantPose,
-    LinearRegression,
-    PolynomialRegression,
-    RigidGrasp,
-)
-from kopt_gym import metrics
-from kopt_gym.collision import SurfacePoints
-from kopt_gym.hand_collection import HAND_ENV_ID, collect_hand_pairs
+from kopt_gym.hand_collection import HAND_ENV_ID, collect_hand_pairs, collection_scaling
 from kopt_gym.hand_pairs import PairDataset
-from kopt_gym.io import atomic_path
-from predictors.mlp import MLPPredictor
+from kopt_gym.io import atomic_path, to_jsonable
+from predictors import hand_benchmark as hb
+from predictors.hand_evaluation import (
+    batched_cost,
+    env_step_ms,
+    held_out_episodes,
+    latency,
+    paired_test,
+)
+from predictors.pose_estimator import load_estimator
 
-HORIZONS = (1, 10, 50, 100)
-GOALS = {"pos_mm": 10.0, "rot_deg": 5.7, "latency_ms": 0.2}
-
-
-def _held_out_episodes(dataset: PairDataset, rows: np.ndarray, steps: int, limit: int):
-    """Joint angles (E, steps+1, 24) and object poses (E, steps+1, 7) of held-out episodes."""
-    data = dataset.read(np.sort(rows))
-    joints, poses = [], []
-    for episode in np.unique(data["episode"]):
-        sel = np.flatnonzero(data["episode"] == episode)
-        if len(sel) < steps:
-            continue
-        sel = sel[np.argsort(data["step"][sel])][:steps]
-        joints.append(np.concatenate([data["joints_prev"][sel[:1]], data["joints"][sel]]))
-        poses.append(np.concatenate([data["object_prev"][sel[:1]], data["object"][sel]]))
-        if len(joints) == limit:
-            break
-    if not joints:
-        raise SystemExit(f"no held-out episode has {steps} steps; collect longer episodes")
-    return np.stack(joints), np.stack(poses)
+LOCAL = "local"
+G = hb.GOALS
 
 
-def _track(model, joints: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Open-loop and teacher-forced predictions (E, T+1, 7), batched over episodes.
-
-    An episode whose open-loop prediction diverges (non-finite) stays NaN from then on.
-    """
-    open_loop = np.full_like(poses, np.nan)
-    forced = np.empty_like(poses)
-    open_loop[:, 0] = forced[:, 0] = poses[:, 0]
-    for t in range(1, poses.shape[1]):
-        alive = np.isfinite(open_loop[:, t - 1]).all(axis=1)
-        if alive.any():
-            open_loop[alive, t] = model.predict_batch(
-                joints[alive, t - 1], joints[alive, t], open_loop[alive, t - 1]
-            )
-        forced[:, t] = model.predict_batch(joints[:, t - 1], joints[:, t], poses[:, t - 1])
-    return open_loop, forced
-
-
-def _errors(truth: np.ndarray, pred: np.ndarray, points: np.ndarray) -> dict[str, dict]:
-    """Per horizon: median and IQR over episodes of position, rotation and ADD-S errors
-    (a diverged episode counts as an infinite error)."""
-    out: dict[str, dict] = {"pos_mm": {}, "rot_deg": {}, "adds_mm": {}}
-    for t in HORIZONS:
-        ok = np.isfinite(pred[:, t]).all(axis=1)
-        values = {key: np.full(len(pred), np.inf) for key in out}
-        if ok.any():
-            values["pos_mm"][ok] = metrics.position_error_mm(truth[ok, t], pred[ok, t])
-            values["rot_deg"][ok] = metrics.rotation_error_deg(truth[ok, t], pred[ok, t])
-            values["adds_mm"][ok] = metrics.adds_mm(truth[ok, t], pred[ok, t], points)
-        for key, v in values.items():
-            q25, q50, q75 = np.percentile(v, [25, 50, 75], method="nearest")  # inf-safe
-            out[key][str(t)] = {"median": float(q50), "iqr": [float(q25), float(q75)],
-                                "diverged": int((~ok).sum())}  # fmt: skip
-    return out
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("runs/bench_track"))
+    p.add_argument("--data-dir", type=Path, default=None,
+                   help="folder with pairs_<object>.h5 (default OUT/data; missing files are "
+                   "collected)")  # fmt: skip
+    p.add_argument("--objects", nargs="+", default=["egg", "block", "pen"])
+    p.add_argument("--seed", type=int, default=0, help="collection, split, training seed")
+    p.add_argument("--quick", action="store_true", help="small data and iterations (~3 min)")
+    p.add_argument("--iterations", type=int, default=None, help="override the iterations")
+    p.add_argument("--workers", type=int, default=2, help="jobs run side by side")
+    p.add_argument(
+        "--ray",
+        nargs="?",
+        const=LOCAL,
+        default=None,
+        metavar="ADDRESS",
+        help="run jobs and collection on Ray (a local instance, or ADDRESS)",
+    )
+    p.add_argument(
+        "--scaling",
+        type=int,
+        default=None,
+        metavar="PAIRS",
+        help="pairs per worker count for the 1-vs-2-worker measurement (0: skip)",
+    )
+    p.add_argument("--json", type=Path, default=None)
+    return p.parse_args(argv)
 
 
-def _curve(truth: np.ndarray, pred: np.ndarray) -> list[float]:
-    """Median open-loop position error (mm) per step; diverged episodes count as infinite."""
-    error = np.full(pred.shape[:2], np.inf)
-    ok = np.isfinite(pred).all(axis=2)
-    error[ok] = metrics.position_error_mm(truth[ok], pred[ok])
-    return np.median(error, axis=0).tolist()
+def _collect(data: dict[str, Path], settings: hb.Settings, args) -> dict[str, dict]:
+    """Collect missing pair files; the collection summaries (JSON beside the data)."""
+    summaries = {}
+    for obj, path in data.items():
+        summary_path = path.with_name(f"collect_{obj}.json")
+        if not path.exists():
+            print(f"collecting {settings.pairs[obj]} {obj} pairs into {path}", flush=True)
+            summary = collect_hand_pairs(
+                path, pairs=settings.pairs[obj], object_name=obj, seed=args.seed,
+                workers=args.workers, backend="ray" if args.ray else "local",
+                ray_address=None if args.ray in (None, LOCAL) else args.ray,
+            )  # fmt: skip
+            with atomic_path(summary_path, ".json") as tmp:
+                tmp.write_text(json.dumps(summary, indent=1))
+        summaries[obj] = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+        with PairDataset.open(path) as ds:
+            summaries[obj]["pairs_in_file"] = len(ds)
+            summaries[obj]["episodes_in_file"] = len(ds.episodes)
+    return summaries
 
 
-def _latency_ms(model, joints: np.ndarray, poses: np.ndarray, calls: int = 2000) -> float:
-    """Median time of one batch-1 prediction on the CPU (ms)."""
-    j0, j1, p0 = joints[:1, 0], joints[:1, 1], poses[:1, 0]
-    for _ in range(50):
-        model.predict_batch(j0, j1, p0)
-    times = np.empty(calls)
-    for i in range(calls):
-        start = time.perf_counter()
-        model.predict_batch(j0, j1, p0)
-        times[i] = time.perf_counter() - start
-    return float(np.median(times) * 1e3)
+def _fmt(v: float, digits: int = 1) -> str:
+    return "inf" if not np.isfinite(v) else f"{v:.{digits}f}"
 
 
-def _env_step_ms(seed: int, steps: int = 500) -> float:
-    env = gym.make(HAND_ENV_ID)
-    env.reset(seed=seed)
-    env.action_space.seed(seed)
-    times = []
-    for _ in range(steps):
-        action = env.action_space.sample() * 0.1
-        start = time.perf_counter()
-        _, _, terminated, truncated, _ = env.step(action)
-        times.append(time.perf_counter() - start)
-        if terminated or truncated:
-            env.reset()
-    return float(np.median(times) * 1e3)
+def _table(models: dict[str, dict], latency_ms: dict[str, dict]) -> list[str]:
+    lines = ["| model | pos mm t=1 / 10 / 50 / 100 (median) | IQR at 100 | 95% CI at 100 | "
+             "rot_sym deg t=100 | rot deg t=100 | ADD-S mm t=100 | one-step pos mm t=100 | "
+             "latency ms (IQR) |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name, r in models.items():
+        pos = " / ".join(_fmt(r["pos_mm"][str(t)]["median"]) for t in hb.HORIZONS)
+        at = r["pos_mm"]["100"]
+        lat = latency_ms.get(name)
+        lat_s = f"{lat['median']:.3f} ({lat['iqr'][0]:.3f}-{lat['iqr'][1]:.3f})" if lat else "-"
+        lines.append(
+            f"| {name} | {pos} | {_fmt(at['iqr'][0])}-{_fmt(at['iqr'][1])} | "
+            f"{_fmt(at['ci'][0])}-{_fmt(at['ci'][1])} | {_fmt(r['rot_sym_deg']['100']['median'])}"
+            f" | {_fmt(r['rot_deg']['100']['median'])} | {_fmt(r['adds_mm']['100']['median'])} | "
+            f"{_fmt(r['one_step']['pos_mm']['100']['median'], 2)} | {lat_s} |"
+        )
+    return lines
 
 
-def _train(data: Path, out: Path, update: str, iterations: int, every: int, seed: int) -> None:
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("train_mlp", Path(__file__).with_name(
-        "train_mlp.py"))  # fmt: skip
-    train_mlp = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(train_mlp)
-    argv = ["--data", str(data), "--out", str(out), "--iterations", str(iterations),
-            "--checkpoint-every", str(every), "--seed", str(seed), "--update", update]  # fmt: skip
-    if (out / "last.pt").exists():
-        argv.append("--resume")
-    train_mlp.main(argv)
-
-
-def _plot(curves: dict[str, list[float]], path: Path, dt: float) -> None:
+def _plot(curves: dict[str, list[float]], sizes: dict[int, dict], path: Path, dt: float) -> None:
     from kopt_gym.plotting import plt, save_figure
 
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.4))
     for name, curve in curves.items():
         style = "-" if name.startswith("mlp") else "--"
-        ax.plot(np.arange(len(curve)) * dt, curve, style, label=name, lw=1.4)
+        ax.plot(np.arange(len(curve)) * dt, curve, style, label=name, lw=1.3)
     ax.set_xlabel("time since the true initial pose (s)")
     ax.set_ylabel("median position error (mm), open loop")
     ax.set_yscale("log")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2)
-    ax.set_title("In-hand tracking from joint angles alone (held-out episodes)")
+    ax.legend(fontsize=6, ncol=2)
+    ax.set_title("Egg, held-out episodes (dropped ones up to their drop)")
+    if sizes:
+        n = sorted(sizes)
+        for key, label in (("pos_mm", "position (mm)"), ("rot_sym_deg", "symmetry axis (deg)")):
+            ax2.plot(n, [sizes[k][key] for k in n], "o-", label=label)
+        ax2.set_xscale("log")
+        ax2.set_xlabel(f"training pairs ({hb.BEST})")
+        ax2.set_ylabel("median error at t = 100 (4 s)")
+        ax2.grid(alpha=0.3)
+        ax2.legend()
+        ax2.set_title("Data-size curve")
     save_figure(fig, path)
 
 
 def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
-    )
-    parser.add_argument("--out", type=Path, default=Path("runs/bench_track"))
-    parser.add_argument("--object", default="egg")
-    parser.add_argument("--pairs", type=int, default=1_000_000)
-    parser.add_argument("--iterations", type=int, nargs=2, default=(5_000, 100_000),
-                        metavar=("EARLY", "FINAL"), help="checkpoints compared")  # fmt: skip
-    parser.add_argument("--episodes", type=int, default=200, help="held-out episodes evaluated")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--quick", action="store_true",
-                        help="30k pairs, checkpoints at 1k and 4k iterations (~3 min)")  # fmt: skip
-    parser.add_argument("--json", type=Path, default=None)
-    args = parser.parse_args(argv)
-    if args.quick:
-        args.pairs, args.iterations, args.episodes = 30_000, (1_000, 4_000), 60
-    early, final = args.iterations
+    args = parse_args(argv)
+    wall = time.perf_counter()
+    settings = hb.QUICK if args.quick else hb.DEFAULT
+    if args.iterations is not None:
+        settings = hb.dataclasses.replace(settings, iterations=args.iterations,
+                                          early=min(settings.early, args.iterations))  # fmt: skip
+    unknown = [o for o in args.objects if o not in hb.HAND_OBJECTS]
+    if unknown or "egg" not in args.objects:
+        raise SystemExit(f"--objects {args.objects}: pass egg and any of block, pen")
     out = args.out / ("quick" if args.quick else "full") / f"seed{args.seed}"
+    data_dir = args.data_dir or out.parent / "data"
+    load_before = os.getloadavg()
     torch.set_num_threads(1)  # latency at batch 1 on one CPU thread, as a controller would run
 
-    data = out / f"pairs_{args.object}.h5"
-    if not data.exists():
-        print(f"collecting {args.pairs} pairs into {data}")
-        summary = collect_hand_pairs(data, pairs=args.pairs, object_name=args.object,
-                                     seed=args.seed)  # fmt: skip
-        print(json.dumps(summary))
-    models = {}
-    for update in ("add", "se3"):
-        run = out / f"mlp_{update}"
-        if not (run / f"ckpt_iter{final}.pt").exists():
-            print(f"training the MLP ({update} update) for {final} iterations in {run}")
-            _train(data, run, update, final, early, args.seed)
-        for iters in (early, final):
-            label = f"{iters // 1000}k"
-            checkpoint = run / f"ckpt_iter{iters}.pt"
-            models[f"mlp_{update}_{label}"] = MLPPredictor.load(checkpoint, device="cpu")
+    data = {obj: data_dir / f"pairs_{obj}.h5" for obj in args.objects}
+    collection = _collect(data, settings, args)
+    scaling_pairs = settings.scaling_pairs if args.scaling is None else args.scaling
+    scaling = None
+    if scaling_pairs > 0:
+        print(f"collection scaling: {scaling_pairs} pairs with 1 and with 2 workers", flush=True)
+        scaling = collection_scaling(scaling_pairs, (1, 2), "ray" if args.ray else "local",
+                                     seed=args.seed, ray_address=None if args.ray in (
+                                         None, LOCAL) else args.ray)  # fmt: skip
 
-    dataset = PairDataset.open(data)
-    train_rows, val_rows = dataset.split_by_episode(0.1, args.seed)
-    fit_rows = np.sort(train_rows)[: min(len(train_rows), 200_000)]  # regressors: in memory
-    pairs = dataset.read(fit_rows)
-    env = gym.make(HAND_ENV_ID, object=args.object)
-    hand_model = env.unwrapped.model
-    baselines = [ConstantPose(), RigidGrasp(hand_model), LinearRegression()]
-    baselines += [PolynomialRegression(d) for d in (2, 3, 4, 5)]
-    for model in baselines:
-        models[model.name] = model.fit(pairs)
-    points = SurfacePoints.from_body(hand_model, "object", rng=args.seed).points
-    joints, poses = _held_out_episodes(dataset, val_rows, max(HORIZONS), args.episodes)
-    print(f"evaluating {len(models)} models on {len(joints)} held-out episodes")
+    job_list = hb.jobs(settings, data, out, args.seed)
+    print(f"{len(job_list)} jobs on {args.workers} {'Ray actors' if args.ray else 'workers'}",
+          flush=True)  # fmt: skip
+    results: dict[str, dict[str, dict]] = {obj: {} for obj in args.objects}
+    meta: dict[str, dict] = {}
+    files: dict[str, dict[str, Path]] = {obj: {} for obj in args.objects}
+    for job, result in hb.run_jobs(job_list, args.workers, None if args.ray in (None, LOCAL)
+                                   else args.ray, use_ray=args.ray is not None):  # fmt: skip
+        print(f"done: {job['object']} {job.get('name', 'baselines')} "
+              f"({result['fit_seconds']:.0f} s fit, {result['eval_seconds']:.0f} s eval)",
+              flush=True)  # fmt: skip
+        results[job["object"]].update(result["models"])
+        files[job["object"]].update({k: Path(v["file"]) for k, v in result["models"].items()})
+        meta[job["object"]] = {"episodes": result["episodes"], "dropped": result["dropped"]}
 
-    results: dict[str, dict] = {}
-    curves: dict[str, list[float]] = {}
-    latency: dict[str, float] = {}
-    for name, model in models.items():
-        open_loop, forced = _track(model, joints, poses)
-        results[name] = _errors(poses, open_loop, points)
-        results[name]["one_step"] = _errors(poses, forced, points)
-        curves[name] = _curve(poses, open_loop)
-        latency[name] = _latency_ms(model, joints, poses, calls=500)
-    env_step_ms = _env_step_ms(args.seed)
+    def ordered(models: dict) -> dict:
+        """The report's model first, then the conditions in order, sizes, baselines."""
+        order = [*hb.MLP_CONDITIONS, *hb.BASELINES]
 
-    header = ("| model | pos mm t=1 / 10 / 50 / 100 (median) | IQR at 100 | rot deg t=100 | "
-              "ADD-S mm t=100 | one-step pos mm t=100 | latency ms |")  # fmt: skip
-    print("\n" + header + "\n|---|---|---|---|---|---|---|")
-    for name, r in results.items():
-        pos = " / ".join(f"{r['pos_mm'][str(t)]['median']:.1f}" for t in HORIZONS)
-        iqr = r["pos_mm"]["100"]["iqr"]
-        print(f"| {name} | {pos} | {iqr[0]:.1f}-{iqr[1]:.1f} | "
-              f"{r['rot_deg']['100']['median']:.1f} | {r['adds_mm']['100']['median']:.1f} | "
-              f"{r['one_step']['pos_mm']['100']['median']:.2f} | "
-              f"{latency[name]:.3f} |")  # fmt: skip
-    print(f"\nenv step (same run): {env_step_ms:.3f} ms")
+        def key(name: str) -> tuple:
+            base = name.split("@")[0]
+            base = base if base in order else hb.BEST
+            return (order.index(base), "@" not in name, name)
 
-    mlp_final = {k: v for k, v in results.items() if k.startswith("mlp") and k.endswith(
-        f"{final // 1000}k")}  # fmt: skip
-    best = min(mlp_final, key=lambda k: mlp_final[k]["pos_mm"]["100"]["median"])
-    b = results[best]
-    base_best = min((k for k in results if not k.startswith("mlp")),
-                    key=lambda k: results[k]["pos_mm"]["100"]["median"])  # fmt: skip
+        return {k: models[k] for k in sorted(models, key=key)}
+
+    # latency of every egg model at batch 1 on one thread, then the env step, in this run
+    from threadpoolctl import threadpool_limits
+
+    with PairDataset.open(data["egg"]) as ds:
+        _, val = ds.split_by_episode(0.1, args.seed)
+        episodes = held_out_episodes(ds, val, 100, min(settings.episodes, 50))
+    latency_ms, batched = {}, {}
+    with threadpool_limits(limits=1):
+        for name in ordered(results["egg"]):
+            estimator = load_estimator(files["egg"][name])
+            latency_ms[name] = latency(estimator, episodes, settings.latency_repeats,
+                                       settings.latency_calls)  # fmt: skip
+        finals = [n for n in results["egg"] if n in hb.MLP_CONDITIONS]
+        best = min(finals, key=lambda n: results["egg"][n]["pos_mm"]["100"]["median"])
+        batched = batched_cost(load_estimator(files["egg"][best]), episodes)
+        env_ms = env_step_ms(HAND_ENV_ID, args.seed, repeats=settings.latency_repeats)
+
+    report: dict = {"models": {}, "latency_ms": {}, "objects": {}}
+    for obj in args.objects:
+        models = ordered(results[obj])
+        print(f"\n### {obj} ({meta[obj]['episodes']} held-out episodes, {meta[obj]['dropped']} "
+              f"dropped before t=100 and counted up to the drop; "
+              f"{collection[obj]['pairs_in_file']} pairs)\n")  # fmt: skip
+        print("\n".join(_table(models, latency_ms if obj == "egg" else {})))
+        report["objects"][obj] = {"models": hb.strip_values(models), **meta[obj],
+                                  "pairs": collection[obj]["pairs_in_file"]}  # fmt: skip
+    report["models"] = report["objects"]["egg"]["models"]
+    report["latency_ms"] = {k: v["median"] for k, v in latency_ms.items()}
+    egg = results["egg"]
+    best_ms = latency_ms[best]["median"]
+    print(f"\nenv step (same run): {env_ms['median']:.3f} ms; best MLP ({best}) {best_ms:.3f} "
+          f"ms at batch 1, {env_ms['median'] / best_ms:.1f}x faster than the env step")  # fmt: skip
+    print("per-hand cost of batched estimates (ms): " + ", ".join(
+        f"B={k}: {v:.4f}" for k, v in batched.items()))  # fmt: skip
+
+    # data-size curve
+    sizes = {}
+    full_pairs = json.loads((out / "egg" / hb.BEST / "config.json").read_text())["n_train_rows"]
+    sizes[full_pairs] = egg[hb.BEST]
+    for pairs in settings.sizes:
+        name = f"{hb.BEST}_{hb.size_label(pairs)}"
+        n = json.loads((out / "egg" / name / "config.json").read_text())["n_train_rows"]
+        sizes[n] = egg[name]
+    size_rows = {n: {"pos_mm": r["pos_mm"]["100"]["median"], "rot_sym_deg":
+                     r["rot_sym_deg"]["100"]["median"], "rot_deg": r["rot_deg"]["100"]["median"]}
+                 for n, r in sorted(sizes.items())}  # fmt: skip
+    print(f"\n### data-size curve ({hb.BEST}, egg, t=100)\n")
+    print("| training pairs | pos mm | rot_sym deg | rot deg |\n|---|---|---|---|")
+    for n, r in size_rows.items():
+        print(f"| {n} | {_fmt(r['pos_mm'])} | {_fmt(r['rot_sym_deg'])} | {_fmt(r['rot_deg'])} |")
+
+    # paired tests on the egg (per-episode position error at t=100)
+    tests = {}
+    base_best = {obj: min(hb.BASELINES, key=lambda n: results[obj][n]["pos_mm"]["100"]["median"])
+                 for obj in args.objects}  # fmt: skip
+    for a, b in ((best, "mlp_report"), (best, base_best["egg"]), ("mlp_palm", "mlp_report"),
+                 ("mlp_palm_noise", "mlp_palm"), ("mlp_palm_unroll", "mlp_palm_noise"),
+                 ("mlp_palm_unroll_vt", "mlp_palm_unroll")):  # fmt: skip
+        tests[f"{a} vs {b}"] = paired_test(egg[a]["pos_mm"]["100"]["values"],
+                                           egg[b]["pos_mm"]["100"]["values"])  # fmt: skip
+    print("\n### paired tests (egg, position at t=100, Wilcoxon signed-rank)\n")
+    for k, v in tests.items():
+        print(f"- {k}: median difference {v['median_diff']:+.2f} mm, p = {v['p']:.2g}")
+
+    # goals
+    b = egg[best]
     goals = [
-        (f"{best}: median position error at t=100 <= 10 mm",
-         b["pos_mm"]["100"]["median"] <= GOALS["pos_mm"], f"{b['pos_mm']['100']['median']:.1f} mm"),
-        (f"{best}: median rotation error at t=100 <= 5.7 deg",
-         b["rot_deg"]["100"]["median"] <= GOALS["rot_deg"],
-         f"{b['rot_deg']['100']['median']:.1f} deg"),
-        (f"{best} beats every baseline at t=100 (best baseline {base_best})",
-         b["pos_mm"]["100"]["median"] < results[base_best]["pos_mm"]["100"]["median"],
-         f"{b['pos_mm']['100']['median']:.1f} vs "
-         f"{results[base_best]['pos_mm']['100']['median']:.1f} mm"),
-        (f"{best}: inference <= 0.2 ms per step at batch 1 on CPU", latency[best] <= 0.2,
-         f"{latency[best]:.3f} ms (env step {env_step_ms:.3f} ms)"),
+        (f"{best}: median position error at t=100 <= {G['pos_mm']} mm on the egg",
+         b["pos_mm"]["100"]["median"] <= G["pos_mm"], f"{b['pos_mm']['100']['median']:.1f} mm"),
+        (f"{best}: median symmetry-aware rotation error at t=100 <= {G['rot_sym_deg']} deg",
+         b["rot_sym_deg"]["100"]["median"] <= G["rot_sym_deg"],
+         f"{b['rot_sym_deg']['100']['median']:.1f} deg (full rotation "
+         f"{b['rot_deg']['100']['median']:.1f} deg)"),
     ]  # fmt: skip
+    for obj in args.objects:
+        mlp_obj = hb.BEST if obj != "egg" else best
+        m, bb = results[obj][mlp_obj], results[obj][base_best[obj]]
+        goals.append((f"{obj}: {mlp_obj} beats every baseline at t=100 (best baseline "
+                      f"{base_best[obj]})", m["pos_mm"]["100"]["median"] <
+                      bb["pos_mm"]["100"]["median"], f"{m['pos_mm']['100']['median']:.1f} vs "
+                      f"{bb['pos_mm']['100']['median']:.1f} mm"))  # fmt: skip
+    lat = latency_ms[best]["median"]
+    goals.append((f"{best}: <= {G['latency_ms']} ms per estimate at batch 1 on one CPU thread",
+                  lat <= G["latency_ms"], f"{lat:.3f} ms, env step {env_ms['median']:.3f} ms "
+                  f"({env_ms['median'] / lat:.1f}x)"))  # fmt: skip
+    egg_pairs = collection["egg"]["pairs_in_file"]
+    coll = collection["egg"]
+    detail = f"{egg_pairs} pairs"
+    if coll.get("seconds"):
+        detail += (f" in {coll['seconds']:.0f} s ({coll['pairs_per_s']:.0f} pairs/s, "
+                   f"{coll.get('backend')}, {coll.get('workers')} workers)")  # fmt: skip
+    if scaling:
+        detail += f"; 2 vs 1 workers: {scaling['speedup']:.2f}x (ideal 2x)"
+    goals.append(("10 M egg pairs collected", egg_pairs >= 10_000_000, detail))
     print("\n## Goals\n")
-    for text, met, detail in goals:
-        print(f"- [{'met' if met else 'NOT met'}] {text}: {detail}")
+    for text, met, det in goals:
+        print(f"- [{'met' if met else 'NOT met'}] {text}: {det}")
 
-    report = {
-        "models": results,
-        "latency_ms": latency,
-        "env_step_ms": env_step_ms,
-        "goals": [{"goal": t, "met": m, "detail": d} for t, m, d in goals],
-        "episodes": int(len(joints)),
-        "pairs": int(len(dataset)),
-        "iterations": [early, final],
+    wall = time.perf_counter() - wall
+    report.update({
+        "env_step_ms": env_ms["median"],
+        "env_step": env_ms,
+        "latency": latency_ms,
+        "batched_ms_per_hand": batched,
+        "best": best,
+        "goals": [{"goal": t, "met": bool(m), "detail": d} for t, m, d in goals],
+        "episodes": meta["egg"]["episodes"],
+        "pairs": egg_pairs,
+        "iterations": [settings.early, settings.iterations],
+        "data_size": {str(k): v for k, v in size_rows.items()},
+        "paired_tests": tests,
+        "collection": collection,
+        "scaling": scaling,
+        "settings": hb.dataclasses.asdict(settings),
+        "seed": args.seed,
+        "wall_seconds": wall,
+        "load_average_before": list(load_before),
+        "load_average_after": list(os.getloadavg()),
+        "torch_threads": torch.get_num_threads(),
         "kopt_gym": kopt_gym.__version__,
-    }
+    })  # fmt: skip
     json_path = args.json or out / "bench_track.json"
     with atomic_path(json_path, suffix=".json") as tmp:
-        tmp.write_text(json.dumps(report, indent=1))
-    _plot(curves, out / "tracking_error.png", dt=float(env.unwrapped.dt))
-    print(f"wrote {json_path} and {out / 'tracking_error.png'}")
+        tmp.write_text(json.dumps(to_jsonable(report), indent=1))
+    curves = {k: v["curve_pos_mm"] for k, v in ordered(egg).items()}
+    _plot(curves, size_rows, out / "tracking_error.png", dt=0.04)
+    print(
+        f"\nwall time {wall:.0f} s (load average {load_before[0]:.1f} before, "
+        f"{os.getloadavg()[0]:.1f} after); wrote {json_path} and {out / 'tracking_error.png'}"
+    )
     return report
 
 

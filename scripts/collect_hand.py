@@ -19,11 +19,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import tempfile
 from pathlib import Path
 
 from kopt_gym.envs.shadow_hand import HAND_OBJECTS
-from kopt_gym.hand_collection import collect_hand_pairs
+from kopt_gym.hand_collection import collect_hand_pairs, collection_scaling
 from kopt_gym.hand_pairs import partial_path
 from kopt_gym.io import atomic_path
 
@@ -32,29 +31,17 @@ LOCAL = "local"  # --ray without an address: start a local Ray instance
 
 def scaling(args: argparse.Namespace) -> dict:
     """pairs/s of the same collection with 1 and with 2 workers, one after the other."""
-    runs = {}
-    load = os.getloadavg()
-    with tempfile.TemporaryDirectory(dir=args.out if args.out.exists() else None) as tmp:
-        for workers in (1, 2):
-            runs[workers] = collect_hand_pairs(
-                Path(tmp) / f"scaling_{workers}.h5", pairs=args.scaling, object_name=args.object,
-                episode_steps=args.episode_steps, seed=args.seed, workers=workers, resume=False,
-                backend="ray" if args.ray else "local", episodes_per_task=args.episodes_per_task,
-                ray_address=None if args.ray in (None, LOCAL) else args.ray,
-            )  # fmt: skip
-    one, two = runs[1]["steady_pairs_per_s"], runs[2]["steady_pairs_per_s"]
-    summary = {
-        "backend": "ray" if args.ray else "local",
-        "pairs": args.scaling,
-        "runs": {str(k): v for k, v in runs.items()},
-        "speedup_2_over_1": two / one,
-        "load_average_before": load,
-        "cpu_count": os.cpu_count(),
-    }
+    summary = collection_scaling(
+        args.scaling, (1, 2), backend="ray" if args.ray else "local", object_name=args.object,
+        seed=args.seed, ray_address=None if args.ray in (None, LOCAL) else args.ray,
+        episodes_per_task=args.episodes_per_task, episode_steps=args.episode_steps,
+    )  # fmt: skip
     print("| workers | pairs/s (steady) | pairs/s (with start-up) |\n|---|---|---|")
-    for k, r in runs.items():
+    for k, r in summary["runs"].items():
         print(f"| {k} | {r['steady_pairs_per_s']:.0f} | {r['pairs_per_s']:.0f} |")
-    print(f"2 workers / 1 worker: {two / one:.2f}x (load average before: {load[0]:.2f})")
+    load = summary["load_average_before"][0]
+    print(f"2 workers / 1 worker: {summary['speedup']:.2f}x (ideal 2.00x; load average "
+          f"before: {load:.2f} on {os.cpu_count()} cores)")  # fmt: skip
     return summary
 
 

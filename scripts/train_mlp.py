@@ -61,6 +61,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--unroll", type=int, default=1, help="steps per training sequence")
     p.add_argument(
+        "--unroll-from",
+        type=int,
+        default=0,
+        help="one-step training until this iteration, unrolled afterwards",
+    )
+    p.add_argument(
         "--train-pairs",
         type=int,
         default=None,
@@ -96,6 +102,7 @@ def model_options(args: argparse.Namespace) -> dict:
     """MLPPredictor keyword arguments from the command line."""
     return dict(inputs=args.inputs, update=args.update, extras=tuple(args.extras),
                 loss=args.loss, sigma=args.sigma, noise=tuple(args.noise), unroll=args.unroll,
+                unroll_from=args.unroll_from,
                 lr=args.lr, batch_size=args.batch_size, hidden=tuple(args.hidden))  # fmt: skip
 
 

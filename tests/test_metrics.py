@@ -23,6 +23,7 @@ from kopt_gym.metrics import (
     pose_l1_per_step,
     position_error_mm,
     rotation_error_deg,
+    symmetric_rotation_error_deg,
 )
 
 
@@ -253,3 +254,23 @@ def test_penetration_rejects_bad_inputs(poses, fingers):
     checker = CollisionChecker(np.zeros((2, 3)), 0.01, table_height=0.0)
     with pytest.raises(InvalidArgumentError):
         penetration_per_frame(checker, poses, fingers)
+
+
+def test_symmetric_rotation_error_ignores_spins_about_the_axis():
+    ref = np.array([1.0, 0, 0, 0, 0.1, 0.2, 0.3])
+    spin = Rotation.from_rotvec([0, 0, 2.0]) * Rotation.from_rotvec([0.3, 0, 0])
+    pred = np.r_[spin.as_quat(scalar_first=True), 0.1, 0.2, 0.3]
+    # the full error sees the spin; the symmetric one only the 0.3 rad tilt of the z axis
+    assert rotation_error_deg(ref, pred) > 100
+    assert symmetric_rotation_error_deg(ref, pred, (0, 0, 1)) == pytest.approx(np.degrees(0.3))
+    flip = np.r_[Rotation.from_rotvec([np.pi, 0, 0]).as_quat(scalar_first=True), 0, 0, 0]
+    assert symmetric_rotation_error_deg(ref, flip, (0, 0, 1)) == pytest.approx(0, abs=1e-6)
+    assert symmetric_rotation_error_deg(ref, flip, (0, 0, 1), head_tail=False) == (
+        pytest.approx(180)
+    )
+    # no symmetry: the full rotation error
+    assert symmetric_rotation_error_deg(ref, pred, None) == pytest.approx(
+        rotation_error_deg(ref, pred)
+    )
+    with pytest.raises(InvalidArgumentError, match="axis"):
+        symmetric_rotation_error_deg(ref, pred, (0, 0, 0))

@@ -287,7 +287,8 @@ def test_same_seed_same_weights_and_streaming_equals_in_memory(pairs, split):
 
 def test_resume_in_api_equals_uninterrupted(pairs, split, tmp_path):
     train, val = split
-    cfg = dict(**PALM, **SMALL, noise=(0.002, 0.03), unroll=2, batch_size=16)
+    # one-step warm-up until iteration 30, then unrolled: the resume at 40 is in phase two
+    cfg = dict(**PALM, **SMALL, noise=(0.002, 0.03), unroll=2, unroll_from=30, batch_size=16)
     with PairDataset.open(pairs) as ds:
         full = MLPPredictor(**cfg).fit(ds, train, val_rows=val, iterations=90, eval_every=30)
         half = MLPPredictor(**cfg).fit(ds, train, val_rows=val, iterations=40, eval_every=30)
