@@ -335,10 +335,8 @@ def fit_regressions(
     if missing:
         raise InvalidArgumentError(f"data lacks {missing} (needed by {encoding})")
 
-    # pass 1, on an evenly spaced sample: feature and term standardisation
-    sample_rows = rows
-    if len(rows) > _STATS_ROWS:
-        sample_rows = np.unique(rows[np.linspace(0, len(rows) - 1, _STATS_ROWS).astype(int)])
+    # pass 1, on the first rows (independent episodes): feature and term standardisation
+    sample_rows = rows[:_STATS_ROWS]
     xs = []
     for chunk in _chunks(data, sample_rows, fields):
         state, _, _ = top._states(chunk, chunk["object_prev"].astype(np.float64))

@@ -64,7 +64,7 @@ HORIZONS = (1, 10, 50, 100)
 GOALS = {"pos_mm": 10.0, "rot_sym_deg": 5.7, "latency_ms": 0.2}
 UNROLL = 8  # steps per training sequence of the unrolled conditions
 UNROLL_SHARE = 0.25  # the last quarter of the iterations unrolled, after a one-step warm-up
-NOISE = (0.004, 0.08)  # m, rad: maxima of the injected previous-pose error (see the README)
+NOISE = (0.007, 0.08)  # m, rad: largest RMS size of the injected previous-pose error
 _PALM = dict(inputs="palm", update="rotvec", loss="geodesic", sigma="auto")
 _UNROLLED = dict(_PALM, noise=NOISE, unroll=UNROLL, batch_size=128 // UNROLL)
 MLP_CONDITIONS: dict[str, dict[str, Any]] = {
@@ -95,8 +95,8 @@ class Settings:
 DEFAULT = Settings(pairs={"egg": 10_000_000, "block": 1_000_000, "pen": 1_000_000},
                    iterations=50_000, early=5_000, episodes=200, sizes=(100_000, 1_000_000),
                    scaling_pairs=20_000)  # fmt: skip
-QUICK = Settings(pairs={"egg": 30_000, "block": 12_000, "pen": 12_000}, iterations=1_200,
-                 early=300, episodes=40, sizes=(10_000,), scaling_pairs=2_000,
+QUICK = Settings(pairs={"egg": 20_000, "block": 8_000, "pen": 8_000}, iterations=600,
+                 early=200, episodes=30, sizes=(8_000,), scaling_pairs=1_500,
                  latency_calls=300, latency_repeats=3)  # fmt: skip
 
 

@@ -16,9 +16,10 @@ Training (Adam, lr 1e-3, ``batch_size`` sequences per iteration):
   (teacher forcing). At test time the network is fed its own estimates, which drift off the
   training distribution (exposure bias).
 * ``noise=(metres, radians)``: noise injection. The previous pose of every training row is
-  perturbed by a random pose error (isotropic, per-row scale ``U(0, 1)`` times the given
-  maxima) and the target is recomputed from the perturbed pose, so the network learns to
-  move a drifted estimate back towards the truth (as in Sanchez-Gonzalez et al. 2020).
+  perturbed by a random isotropic pose error whose RMS size is ``s`` times the given values,
+  with ``s ~ U(0, 1)`` per row (small and large drifts alike), and the target is recomputed
+  from the perturbed pose, so the network learns to move a drifted estimate back towards the
+  truth (as in Sanchez-Gonzalez et al. 2020).
 * ``unroll=k``: multi-step training. Each sequence of k consecutive steps starts from the true
   (optionally noisy) pose and feeds the network its own estimates, differentiably through the
   pose update; the loss is the mean over all k steps (backpropagation through time).
@@ -97,7 +98,7 @@ MAD_TO_SIGMA = 1.4826  # median |r| of a zero-mean normal times this is its sigm
 BETA_DECAY = 0.99
 _DEFAULT_BLOCK_ROWS = 65536  # shuffle block of in-memory arrays (PairWriter's default chunk)
 _EVAL_CHUNK = 8192
-_STATS_ROWS = 1_000_000  # rows the normalisation is estimated from (evenly spaced)
+_STATS_ROWS = 1_000_000  # rows the normalisation is estimated from (the first ones)
 _SIXD = np.array([0, 3, 6, 1, 4, 7])  # row-major 3x3 -> the first two columns
 
 
@@ -246,11 +247,9 @@ class _Source:
         return out
 
     def sample(self, limit: int) -> dict[str, np.ndarray]:
-        """At most ``limit`` rows, evenly spaced (for statistics)."""
-        take = self.rows
-        if len(take) > limit:
-            take = take[np.linspace(0, len(take) - 1, limit).round().astype(np.int64)]
-        return self._read(np.unique(take))
+        """The first ``limit`` rows (for statistics; episodes are independent draws, and the
+        first rows of a file are a few storage blocks where spread rows would touch all)."""
+        return self._read(self.rows[:limit])
 
     def starts(self, length: int) -> np.ndarray:
         return sequence_starts(self.episode, self.step, self.rows, length)
@@ -270,8 +269,8 @@ class MLPPredictor(InHandEstimator):
             are the report's 55-500-500-7 network with the additive update.
         loss: ``"smooth_l1"`` (report) or ``"geodesic"`` (see the module docstring).
         sigma: smooth-L1 parameter (report: 0.3) or ``"auto"`` (Huber scale, per output).
-        noise: ``(position m, rotation rad)`` maxima of the noise injected into the previous
-            pose during training; ``(0, 0)`` for none.
+        noise: ``(position m, rotation rad)``: the largest RMS size of the error injected into
+            the previous pose during training; ``(0, 0)`` for none.
         unroll: steps per training sequence (1: one-step, the report's).
         unroll_from: train one step at a time (``batch_size * unroll`` rows per iteration, the
             same number of pairs) until this iteration, unrolled afterwards (0: unrolled from
@@ -476,8 +475,8 @@ class MLPPredictor(InHandEstimator):
             return pose
         b = pose.shape[0]
         scale = rng.uniform(0.0, 1.0, (b, 1))
-        dp = scale * pos_max * rng.normal(size=(b, 3))
-        dr = scale * rot_max * rng.normal(size=(b, 3)) / math.sqrt(3.0)  # E|dr| ~ rot_max
+        dp = scale * pos_max * rng.normal(size=(b, 3)) / math.sqrt(3.0)  # RMS |dp| = s pos_max
+        dr = scale * rot_max * rng.normal(size=(b, 3)) / math.sqrt(3.0)  # RMS angle = s rot_max
         dp, dr = (torch.as_tensor(a, dtype=pose.dtype, device=pose.device) for a in (dp, dr))
         q = Q.normalize(Q.multiply(Q.from_rotvec(dr), pose[:, :4]))
         return torch.cat([q, pose[:, 4:] + dp], dim=-1)
@@ -571,7 +570,7 @@ class MLPPredictor(InHandEstimator):
                 extras' fields).
             rows: training row indices of ``data`` (all rows if None).
             val_data, val_rows: held-out pairs (``val_data`` defaults to ``data``); no
-                validation if both are None. At most ``max_val_rows`` evenly spaced rows are used.
+                validation if both are None. The first ``max_val_rows`` rows are used.
             iterations: total number of iterations to reach (default ``config["iterations"]``).
             eval_every: append a history entry (iteration, train and validation loss, one-step
                 validation errors, seconds, sigma) and call ``callback(self)`` every this many
@@ -672,9 +671,7 @@ class MLPPredictor(InHandEstimator):
         vdata = val_data if val_data is not None else data
         n_v = len(vdata) if isinstance(vdata, PairDataset) else len(vdata["joints"])
         vrows = np.unique(np.arange(n_v) if val_rows is None else np.asarray(val_rows))
-        if len(vrows) > max_val_rows:  # a fixed evenly spaced subset keeps evaluation cheap
-            vrows = np.unique(vrows[np.linspace(0, len(vrows) - 1, max_val_rows).round()
-                                    .astype(int)])  # fmt: skip
+        vrows = vrows[:max_val_rows]  # the first held-out rows: few storage blocks to read
         if not len(vrows):
             return []
         vsrc = _Source(vdata, vrows, len(vrows), fields, self.encoding, self.kinematics)

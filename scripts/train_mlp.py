@@ -5,7 +5,7 @@ Usage:
         --checkpoint-every 5000 --seed 0 [--resume]
     the report's model (world pose input, additive update, smooth L1 with sigma 0.3, one step);
     python scripts/train_mlp.py --data PAIRS.h5 --out runs/mlp_palm --inputs palm \\
-        --update rotvec --loss geodesic --sigma auto --noise 0.004 0.08 --unroll 8 \\
+        --update rotvec --loss geodesic --sigma auto --noise 0.007 0.08 --unroll 8 \\
         --batch-size 16 --extras velocities targets
     palm-frame 6-D input, rotation-vector update with a geodesic loss, noise injection and
     8-step unrolled training, with joint velocities and actuator targets as extra inputs.
