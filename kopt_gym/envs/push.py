@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any
 
@@ -12,9 +13,11 @@ from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
 
 from kopt_gym.collision import CollisionChecker, SurfacePoints
+from kopt_gym.envs.push_worlds import build_push_model, check_world, gap_friction_factors
+from kopt_gym.envs.push_worlds import rest_height as world_rest_height
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.paths import PUSH_ASSETS_DIR
-from kopt_gym.tracker import SimulatedTracker, TrackerNoise
+from kopt_gym.tracker import SimulatedTracker, TrackerNoise, resolve_tracker_noise
 
 __all__ = [
     "PushEnv",
@@ -29,6 +32,8 @@ FINGER_RADIUS = 0.01  # m, finger_collision in push_common.xml
 TABLE_HEIGHT = 0.4  # m, z of the table top in the world frame
 TABLE_HALF_SIZE = 0.5  # m, half the side of the square table
 FRAME_SKIP = 20  # physics steps of 1/600 s per env step of 1/30 s
+_FALLEN_Z = TABLE_HEIGHT - 0.05  # m, world z of the object's origin below which it has fallen
+_UNIT_QUATERNION = np.array([1.0, 0.0, 0.0, 0.0])  # the finger's orientation (never turns)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,12 +105,19 @@ class PushEnv(MujocoEnv, utils.EzPickle):
 
     ## Arguments
     - ``object`` (str, ``"polyflap"``): ``"polyflap"``, ``"cylinder"`` or ``"double_cylinder"``.
+    - ``world`` (str, ``"matched"``): ``"matched"``, the object is the nominal model of
+      ``assets/push/objects``; ``"gap"``, a "real" object that differs from it in shape,
+      patchy friction, torsional and rolling friction and contact softness
+      (:mod:`kopt_gym.envs.push_worlds` lists every difference). Predictors and the physics
+      baselines only know the nominal model.
     - ``randomize_physics`` (bool, False): sample mass, friction and centre of mass per episode:
       mass x U(``mass_scale_range``), friction U(``friction_range``), each centre-of-mass
       coordinate U(+-``com_offset_range``) m. Defaults are in ``assets/push/objects/*.xml``.
     - ``physics`` (dict or None): fixed physical parameters instead of the defaults.
-    - ``tracker_noise`` (TrackerNoise, dict or None): tracker error levels (default
-      ``TrackerNoise()``); ``tracker_noise_scale`` (float, 1.0) multiplies them (0: perfect).
+    - ``tracker_noise`` (str, TrackerNoise, dict or None): tracker error levels, a preset name
+      (``"none"``, ``"low"``, ``"default"``, ``"high"``, ``"legacy"``; see
+      :mod:`kopt_gym.tracker`) or explicit levels; None is ``"default"``.
+      ``tracker_noise_scale`` (float, 1.0) multiplies them (0: perfect).
     - ``max_displacement`` (float, 0.01 m): finger displacement per step at action 1 (0.3 m/s).
     - ``reward_type`` (``"sparse"`` | ``"dense"``), ``distance_threshold`` (0.03 m).
     - ``object_xy_noise`` (0.02 m), ``approach_distance`` ((0.10, 0.13) m),
@@ -119,20 +131,26 @@ class PushEnv(MujocoEnv, utils.EzPickle):
     ``reset`` also holds ``physics``, the episode's mass (kg), friction and ``com`` offset (m).
 
     ## Version History
-    - v0: initial version.
+    - v0: initial version. Later in v0: ``world`` and named tracker presets; the default
+      tracker error is now mostly a smooth slow bias with small jitter (``"legacy"`` is the
+      first version's).
     """
 
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 30}
+    metadata = {
+        "render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"],
+        "render_fps": 30,
+    }
 
     def __init__(
         self,
         object: str = "polyflap",
+        world: str = "matched",
         randomize_physics: bool = False,
         physics: dict[str, Any] | None = None,
         mass_scale_range: tuple[float, float] = (0.6, 1.4),
         friction_range: tuple[float, float] = (0.25, 0.8),
         com_offset_range: float = 0.01,
-        tracker_noise: TrackerNoise | dict[str, Any] | None = None,
+        tracker_noise: TrackerNoise | str | dict[str, Any] | None = None,
         tracker_noise_scale: float = 1.0,
         max_displacement: float = 0.01,
         reward_type: str = "sparse",
@@ -166,29 +184,21 @@ class PushEnv(MujocoEnv, utils.EzPickle):
             raise InvalidArgumentError("object_xy_noise must be in [0, 0.2) m")
         if not (math.isfinite(tracker_noise_scale) and tracker_noise_scale >= 0):
             raise InvalidArgumentError("tracker_noise_scale must be a finite number >= 0")
-        if tracker_noise is None:
-            noise = TrackerNoise()
-        elif isinstance(tracker_noise, TrackerNoise):
-            noise = tracker_noise
-        elif isinstance(tracker_noise, dict):
-            unknown = set(tracker_noise) - {f.name for f in dataclasses.fields(TrackerNoise)}
-            if unknown:
-                raise InvalidArgumentError(
-                    f"unknown tracker_noise keys {sorted(unknown)}; valid keys: "
-                    f"{[f.name for f in dataclasses.fields(TrackerNoise)]}"
-                )
-            noise = TrackerNoise(**tracker_noise)
-        else:
-            raise InvalidArgumentError("tracker_noise must be a TrackerNoise, a dict or None")
+        check_world(world)
+        noise = resolve_tracker_noise(tracker_noise)
 
         utils.EzPickle.__init__(
-            self, object, randomize_physics, physics, mass_scale_range, friction_range,
+            self, object, world, randomize_physics, physics, mass_scale_range, friction_range,
             com_offset_range, tracker_noise, tracker_noise_scale, max_displacement, reward_type,
             distance_threshold, object_xy_noise, approach_distance, goal_distance, render_mode,
             width, height, camera_name, default_camera_config,
         )  # fmt: skip
         self.object_name = object
-        self.object_spec = PUSH_OBJECTS[object]
+        self.world = world
+        spec = PUSH_OBJECTS[object]
+        self.object_spec = dataclasses.replace(
+            spec, rest_height=world_rest_height(object, world, spec.rest_height)
+        )
         self.randomize_physics = bool(randomize_physics)
         self.mass_scale_range = tuple(mass_scale_range)
         self.friction_range = tuple(friction_range)
@@ -249,7 +259,14 @@ class PushEnv(MujocoEnv, utils.EzPickle):
         self._default_mass = float(model.body_mass[self._object_body])
         self._default_inertia = model.body_inertia[self._object_body].copy()
         self._default_ipos = model.body_ipos[self._object_body].copy()
-        self._default_friction = float(model.geom_friction[self._object_geoms[0], 0])
+        # Patchy friction (gap world): each geom's coefficient is its factor x the episode's.
+        factors = gap_friction_factors(object, world)
+        self._friction_factors = np.array(
+            [factors.get(model.geom(g).name, 1.0) for g in self._object_geoms]
+        )
+        self._default_friction = float(
+            model.geom_friction[self._object_geoms[0], 0] / self._friction_factors[0]
+        )
         self.default_physics = {
             "mass": self._default_mass, "friction": self._default_friction,
             "com": np.zeros(3),
@@ -266,6 +283,13 @@ class PushEnv(MujocoEnv, utils.EzPickle):
         self._tracked = np.zeros(7)
         self._tracked_prev = np.zeros(7)
 
+    def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        # MujocoEnv loads self.fullpath; the gap world edits that scene first (push_worlds).
+        model = build_push_model(self.object_spec.scene, self.object_name, self.world)
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        return model, mujoco.MjData(model)
+
     # ------------------------------------------------------------------ Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = dict(options or {})
@@ -278,6 +302,8 @@ class PushEnv(MujocoEnv, utils.EzPickle):
         return super().reset(seed=seed, options=options)
 
     def step(self, action: np.ndarray):
+        # Profiled (scripts/bench_env.py): every microsecond here is ~0.5 % of an env step, so
+        # the Python around mj_step is kept to a few numpy calls on small arrays.
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (3,):
             raise InvalidArgumentError(
@@ -286,16 +312,19 @@ class PushEnv(MujocoEnv, utils.EzPickle):
             )
         if not np.isfinite(action).all():
             raise InvalidArgumentError(f"action must be finite, got {action}")
-        self.data.ctrl[:] = np.minimum(np.maximum(action, -1.0), 1.0) * self._ctrl_scale
+        ctrl = self.data.ctrl  # clipped to [-1, 1], then m/s, with ufuncs writing in place
+        np.minimum(np.maximum(action, -1.0, out=ctrl), 1.0, out=ctrl)
+        ctrl *= self._ctrl_scale
         # No mj_rnePostConstraint (MujocoEnv's default): nothing here reads cacc or cfrc.
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         object_pose = self._object_pose()
         self._tracked_prev = self._tracked
         self._tracked = self.tracker.observe(object_pose)
         obs, info = self._observe(object_pose)
-        distance = math.dist(obs["achieved_goal"], self._goal)
+        distance = self._goal_distance
         reward = -float(distance > self.distance_threshold) if self._sparse else -distance
-        terminated = self._object_off_table()
+        x, y, z = object_pose[4:].tolist()
+        terminated = abs(x) > TABLE_HALF_SIZE or abs(y) > TABLE_HALF_SIZE or z < _FALLEN_Z
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, False, info
@@ -378,60 +407,77 @@ class PushEnv(MujocoEnv, utils.EzPickle):
     # ------------------------------------------------------------------ internals
     def _object_pose(self) -> np.ndarray:
         """True object pose (7,) [qw qx qy qz x y z], world frame."""
-        q = self.data.qpos[self._object_qpos : self._object_qpos + 7]
-        return np.concatenate([q[3:], q[:3]])
-
-    def _finger_pose(self) -> np.ndarray:
-        pose = np.zeros(7)
-        pose[0] = 1.0
-        pose[4:] = self.data.qpos[self._finger_qpos : self._finger_qpos + 3]
-        return pose
+        return self.data.qpos.take(self._object_pose_index)
 
     def _get_obs(self) -> dict[str, np.ndarray]:
         return self._observe(self._object_pose())[0]
 
     def _observe(self, object_pose: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """Observation and info of the current frame (one pass, shared arrays copied)."""
-        tracked = self._tracked
-        finger_pose = self._finger_pose()
-        observation = np.empty(20)
-        observation[:7] = finger_pose
-        observation[7:14] = tracked
-        observation[14:17] = self.data.qvel[self._finger_qvel : self._finger_qvel + 3]
-        observation[17:] = (tracked[4:] - self._tracked_prev[4:]) / self._dt
+        """Observation and info of the current frame.
+
+        Every array handed out is a view of one fresh (38,) buffer, filled by one concatenate
+        (disjoint views: changing one leaves the others and later frames alone). Sets
+        ``_goal_distance`` (m, tracked object to goal) for the reward.
+        """
+        data, tracked = self.data, self._tracked
+        finger = data.qpos[self._finger_qpos : self._finger_qpos + 3]
+        velocity = (tracked[4:] - self._tracked_prev[4:]) / self._dt
+        buffer = np.concatenate(
+            (
+                _UNIT_QUATERNION, finger,  # finger pose (7)
+                tracked,  # tracked object pose (7)
+                data.qvel[self._finger_qvel : self._finger_qvel + 3], velocity,
+                tracked[4:6], self._goal,  # achieved (2), desired (2) goal
+                tracked,  # info: tracked object pose (7)
+                _UNIT_QUATERNION, finger,  # info: finger pose (7)
+            )
+        )  # fmt: skip
         obs = {
-            "observation": observation,
-            "achieved_goal": tracked[4:6].copy(),
-            "desired_goal": self._goal.copy(),
+            "observation": buffer[:20],
+            "achieved_goal": buffer[20:22],
+            "desired_goal": buffer[22:24],
         }
+        ax, ay, gx, gy = buffer[20:24].tolist()
+        self._goal_distance = distance = math.hypot(ax - gx, ay - gy)
         finger_depth, table_depth = self._contact_depths()
         info = {
             "object_pose": object_pose,
-            "tracked_object_pose": tracked.copy(),
-            "finger_pose": finger_pose,
+            "tracked_object_pose": buffer[24:31],
+            "finger_pose": buffer[31:38],
             "contact": finger_depth > -1e-4,
             "penetration_depth": max(finger_depth, 0.0),
             "table_penetration_depth": table_depth,
-            "is_success": math.dist(tracked[4:6], self._goal) <= self.distance_threshold,
+            "is_success": distance <= self.distance_threshold,
         }
         return obs, info
 
     def _contact_depths(self) -> tuple[float, float]:
         """Deepest finger-object contact (m, -inf if none) and object-table penetration (m)."""
-        ncon = self.data.ncon
-        if ncon == 0:
+        if self.data.ncon == 0:
             return -np.inf, 0.0
         contact = self.data.contact
-        geom = contact.geom
-        kind = self._pair_kind[geom[:, 0], geom[:, 1]]
-        depth = -contact.dist
-        finger_depth = depth[kind == 1].max(initial=-np.inf)
-        table_depth = depth[kind == 2].max(initial=0.0)
-        return float(finger_depth), max(float(table_depth), 0.0)
+        # A plain loop: with the handful of contacts of this scene (< 20), numpy's per-call cost
+        # (fancy indexing, masks) is 4x the loop's.
+        kinds = self._pair_kind_rows
+        finger = table = np.inf  # smallest signed distance (m) per pair kind
+        for (g0, g1), dist in zip(contact.geom.tolist(), contact.dist.tolist(), strict=True):
+            kind = kinds[g0][g1]
+            if kind == 1:
+                finger = min(finger, dist)
+            elif kind == 2:
+                table = min(table, dist)
+        return -finger, max(-table, 0.0)
 
-    def _object_off_table(self) -> bool:
-        x, y, z = self.data.qpos[self._object_qpos : self._object_qpos + 3]
-        return bool(abs(x) > TABLE_HALF_SIZE or abs(y) > TABLE_HALF_SIZE or z < TABLE_HEIGHT - 0.05)
+    @functools.cached_property
+    def _pair_kind_rows(self) -> list[list[int]]:
+        """``_pair_kind`` as nested lists (cheapest to index from Python)."""
+        return self._pair_kind.tolist()
+
+    @functools.cached_property
+    def _object_pose_index(self) -> np.ndarray:
+        """(7,) qpos indices of the object's pose in [qw qx qy qz x y z] order."""
+        adr = self._object_qpos
+        return np.array([3, 4, 5, 6, 0, 1, 2]) + adr
 
     def _validated_physics(self, physics: dict[str, Any]) -> dict[str, Any]:
         if not isinstance(physics, dict):
@@ -470,7 +516,7 @@ class PushEnv(MujocoEnv, utils.EzPickle):
         model.body_mass[body] = physics["mass"]
         model.body_inertia[body] = self._default_inertia * scale
         model.body_ipos[body] = self._default_ipos + physics["com"]
-        model.geom_friction[self._object_geoms, 0] = physics["friction"]
+        model.geom_friction[self._object_geoms, 0] = physics["friction"] * self._friction_factors
         mujoco.mj_setConst(model, self.data)  # recompute mass-dependent constants
         self._physics = {
             "mass": float(physics["mass"]),
