@@ -21,11 +21,11 @@ from dataclasses import dataclass
 
 import gymnasium as gym
 import numpy as np
-from scipy import stats
 
 from kopt_gym import metrics
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.hand_pairs import PairDataset
+from kopt_gym.stats import median_ci, paired_tests
 from predictors.pose_estimator import HandReading, InHandEstimator
 
 __all__ = [
@@ -137,12 +137,14 @@ def _frame_errors(truth: np.ndarray, pred: np.ndarray, points, axis) -> dict[str
     }
 
 
-def _median_ci(v: np.ndarray, rng: np.random.Generator, n: int = 1000) -> list[float]:
-    """Bootstrap 95 % interval of the median (inf-safe: percentiles by rank)."""
-    if len(v) < 2:
+def _ci(values: np.ndarray, seed: int) -> list[float]:
+    """Bootstrap 95 % interval of the median (:func:`kopt_gym.stats.median_ci`; a diverged,
+    infinite error counts above every finite one), NaN for fewer than two episodes."""
+    if len(values) < 2:
         return [float("nan"), float("nan")]
-    boot = np.sort(v[rng.integers(0, len(v), (n, len(v)))], axis=1)[:, len(v) // 2]
-    return [float(x) for x in np.percentile(boot, [2.5, 97.5], method="nearest")]
+    with np.errstate(invalid="ignore"):  # inf - inf inside the bootstrap's spread estimate
+        _, low, high = median_ci(values, n_resamples=1000, seed=seed)
+    return [low, high]
 
 
 def horizon_errors(
@@ -155,7 +157,6 @@ def horizon_errors(
 ) -> dict[str, dict]:
     """``{metric: {str(t): {median, iqr, ci, n, diverged, values}}}`` over the episodes still
     running at ``t`` (a non-finite estimate of a running episode counts as infinite)."""
-    rng = np.random.default_rng(seed)
     alive = _alive(episodes)
     out: dict[str, dict] = {m: {} for m in METRICS}
     for t in horizons:
@@ -171,7 +172,7 @@ def horizon_errors(
             q25, q50, q75 = (np.percentile(v, [25, 50, 75], method="nearest") if len(v)
                              else (np.nan,) * 3)  # fmt: skip
             out[m][str(t)] = {"median": float(q50), "iqr": [float(q25), float(q75)],
-                              "ci": _median_ci(v, rng), "n": int(run.sum()),
+                              "ci": _ci(v, seed), "n": int(run.sum()),
                               "diverged": int((run & ~ok).sum()),
                               "values": [float(x) for x in v]}  # fmt: skip
     return out
@@ -192,19 +193,24 @@ def error_curve(episodes: Episodes, pred: np.ndarray, metric: str = "pos_mm") ->
 
 
 def paired_test(a: list[float], b: list[float]) -> dict[str, float]:
-    """Wilcoxon signed-rank test (two-sided) of paired per-episode errors and the median of the
-    differences ``a - b``. A diverged (infinite) error ranks above every finite one; two
-    diverged errors tie (difference 0)."""
+    """Two-sided paired tests (:func:`kopt_gym.stats.paired_tests`: Wilcoxon signed-rank and
+    paired t) of per-episode errors, and the median of the differences ``a - b``.
+
+    A diverged (infinite) error ranks above every finite one (it is replaced by a value larger
+    than every finite error, so the rank test sees the order and no NaN); two diverged errors
+    tie. ``p`` is the Wilcoxon p-value.
+    """
     x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     with np.errstate(invalid="ignore"):
         diff = np.where(np.isinf(x) & np.isinf(y), 0.0, x - y)
-    if len(diff) < 2 or np.all(diff == 0):
-        return {"p": float("nan"), "median_diff": float(np.median(diff)) if len(diff) else
-                float("nan")}  # fmt: skip
-    finite = np.abs(diff[np.isfinite(diff)])
-    big = 2.0 * (finite.max() if len(finite) else 1.0) + 1.0  # ranks above every finite one
-    ranked = np.where(np.isfinite(diff), diff, np.sign(diff) * big)
-    return {"p": float(stats.wilcoxon(ranked).pvalue), "median_diff": float(np.median(diff))}
+    if len(diff) == 0:
+        return {"p": float("nan"), "median_diff": float("nan")}
+    both = np.concatenate([x, y])
+    finite = both[np.isfinite(both)]
+    big = 2.0 * (np.abs(finite).max() if len(finite) else 1.0) + 1.0
+    tests = paired_tests(np.where(np.isinf(y), big, y), np.where(np.isinf(x), big, x))
+    return {"p": tests["wilcoxon_p"], "paired_t_p": tests["paired_t_p"],
+            "median_diff": float(np.median(diff))}  # fmt: skip
 
 
 def latency(
