@@ -78,8 +78,20 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         metavar="PAIRS",
         help="pairs per worker count for the 1-vs-2-worker measurement (0: skip)",
     )
+    p.add_argument("--pairs", nargs="+", default=[], metavar="OBJECT=N",
+                   help="pairs to collect for a missing file (default: egg 10 M, block and pen "
+                   "1 M; --quick: 20k / 8k / 8k)")  # fmt: skip
     p.add_argument("--json", type=Path, default=None)
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    pairs = {}
+    for item in args.pairs:
+        obj, _, n = item.partition("=")
+        if obj not in hb.HAND_OBJECTS or not n.isdigit() or int(n) < 1:
+            p.error(f"--pairs {item}: pass OBJECT=N with OBJECT one of "
+                    f"{', '.join(hb.HAND_OBJECTS)} and N >= 1")  # fmt: skip
+        pairs[obj] = int(n)
+    args.pairs = pairs
+    return args
 
 
 def _collect(data: dict[str, Path], settings: hb.Settings, args) -> dict[str, dict]:
@@ -155,6 +167,8 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     wall = time.perf_counter()
     settings = hb.QUICK if args.quick else hb.DEFAULT
+    if args.pairs:
+        settings = hb.dataclasses.replace(settings, pairs={**settings.pairs, **args.pairs})
     if args.iterations is not None:
         settings = hb.dataclasses.replace(settings, iterations=args.iterations,
                                           early=min(settings.early, args.iterations))  # fmt: skip

@@ -21,7 +21,7 @@ from baselines.hand_regressors import (
 from kopt_gym import geometry
 from kopt_gym.errors import InvalidArgumentError, NotFittedError
 from kopt_gym.hand_collection import collect_hand_pairs
-from kopt_gym.hand_pairs import PairDataset
+from kopt_gym.hand_pairs import PairDataset, partial_path
 from predictors.hand_encoding import Encoding
 from predictors.pose_estimator import HandReading
 
@@ -73,6 +73,28 @@ def test_ray_collection_survives_a_killed_worker_without_loss_or_duplicates(tmp_
     _same_files(tmp_path / "local.h5", tmp_path / "ray.h5")  # nothing lost, nothing twice
     with PairDataset.open(tmp_path / "ray.h5") as ds:
         np.testing.assert_array_equal(ds.episodes, np.arange(len(ds.episodes)))
+
+
+@pytest.mark.parametrize("resume_on", ["local", pytest.param("ray", marks=pytest.mark.slow)])
+def test_an_interrupted_collection_resumes_to_the_uninterrupted_file(tmp_path, resume_on):
+    """Stopped mid-run (Ctrl-C), the partial file is resumed, also on the other backend."""
+    if resume_on == "ray":
+        pytest.importorskip("ray")
+    kwargs = dict(pairs=300, episode_steps=30, seed=3, progress=False)
+    collect_hand_pairs(tmp_path / "whole.h5", workers=1, **kwargs)
+
+    def stop(progress) -> None:
+        if progress.pairs > 100:
+            raise KeyboardInterrupt
+
+    path = tmp_path / "resumed.h5"
+    with pytest.raises(KeyboardInterrupt):
+        collect_hand_pairs(path, workers=1, callback=stop, **kwargs)
+    assert not path.exists() and partial_path(path).is_file()
+    summary = collect_hand_pairs(path, workers=2, backend=resume_on, **kwargs)
+    assert 0 < summary["new_pairs"] < summary["pairs"]  # only the missing episodes were run
+    assert not partial_path(path).exists()
+    _same_files(tmp_path / "whole.h5", path)
 
 
 def test_bad_collection_options():
