@@ -190,6 +190,10 @@ def main(argv: list[str] | None = None) -> dict:
                                      seed=args.seed, ray_address=None if args.ray in (
                                          None, LOCAL) else args.ray)  # fmt: skip
 
+    with PairDataset.open(data["egg"]) as ds:  # sizes at least the full set would repeat it
+        n_train = len(ds.split_by_episode(0.1, args.seed)[0])
+    settings = hb.dataclasses.replace(settings, sizes=tuple(n for n in settings.sizes
+                                                            if n < n_train))  # fmt: skip
     job_list = hb.jobs(settings, data, out, args.seed)
     print(f"{len(job_list)} jobs on {args.workers} {'Ray actors' if args.ray else 'workers'}",
           flush=True)  # fmt: skip

@@ -1,0 +1,41 @@
+"""scripts/bench_track.py end to end on tiny settings: every stage runs and the JSON keeps its
+documented shape."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+
+
+@pytest.mark.slow
+def test_cli_collects_trains_evaluates_and_writes_the_documented_json(tmp_path, capsys):
+    import bench_track
+
+    from predictors import hand_benchmark as hb
+
+    report = bench_track.main([
+        "--quick", "--objects", "egg", "--pairs", "egg=1500", "--iterations", "20",
+        "--scaling", "0", "--workers", "1", "--out", str(tmp_path),
+        "--json", str(tmp_path / "out.json"),
+    ])  # fmt: skip
+    saved = json.loads((tmp_path / "out.json").read_text())
+    models = saved["models"]
+    assert set(models) == {*hb.MLP_CONDITIONS, *hb.BASELINES}  # 8k-pair size > the data: skipped
+    for name, m in models.items():
+        for metric in ("pos_mm", "rot_deg", "rot_sym_deg", "adds_mm"):
+            assert set(m[metric]) == {"1", "10", "50", "100"}, (name, metric)
+        at = m["pos_mm"]["100"]
+        assert "values" not in at and at["n"] >= 1
+    assert set(saved["latency_ms"]) == set(models) and saved["env_step_ms"] > 0
+    lat = saved["latency"][saved["best"]]
+    assert lat["iqr"][0] <= lat["median"] <= lat["iqr"][1] and len(lat["run_medians"]) == 3
+    assert saved["pairs"] == report["pairs"] >= 1500 and saved["scaling"] is None
+    assert [g["met"] for g in saved["goals"] if g["goal"].startswith("10 M")] == [False]
+    out = capsys.readouterr().out
+    assert "## Goals" in out and "### data-size curve" in out
+    assert (tmp_path / "quick" / "seed0" / "tracking_error.png").is_file()
