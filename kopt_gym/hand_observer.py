@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.error import ResetNeeded
 
-from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.wrappers import PredictionObserver
 
 if TYPE_CHECKING:  # at run time predictors would be a cyclic import (predictors -> kopt_gym)
@@ -46,27 +44,8 @@ class HandTrackingObserver(PredictionObserver):
         super().__init__(env, estimator, source=source, ghost=ghost, ghost_rgba=ghost_rgba,
                          info_key=info_key, manipulator_key="joint_angles")  # fmt: skip
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        obs, info = self.env.reset(seed=seed, options=options)
-        info = dict(info)
-        pose = self._poses(info, "reset")[0]
-        self.predictor.reset(pose, info)
-        self._prediction = pose
-        info[self.info_key] = pose.copy()
-        return obs, info
+    def _start(self, object_pose: np.ndarray, manipulator: np.ndarray, info: dict) -> None:
+        self.predictor.reset(object_pose, info)  # the reading: joints, velocities, targets
 
-    def step(self, action):
-        if self._prediction is None:
-            raise ResetNeeded("call reset() before step(): the estimator starts at reset")
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        info = dict(info)
-        self._manipulator(info, "step")  # the joint angles are there
-        prediction = np.array(self.predictor.predict(info), dtype=float)
-        if prediction.shape != (7,):
-            raise InvalidArgumentError(
-                f"{type(self.predictor).__name__}.predict returned shape {prediction.shape}; "
-                "an estimator must return one (7,) [qw qx qy qz x y z] pose"
-            )
-        self._prediction = prediction
-        info[self.info_key] = prediction.copy()
-        return obs, reward, terminated, truncated, info
+    def _estimate(self, manipulator: np.ndarray, info: dict) -> np.ndarray:
+        return self.predictor.predict(info)

@@ -146,8 +146,7 @@ class PredictionObserver(gym.Wrapper):
         obs, info = self.env.reset(seed=seed, options=options)
         info = dict(info)  # add our key without touching a dict the env may keep
         object_pose, manipulator = self._poses(info, "reset")
-        # Frame 0 twice: the object is at rest when the episode starts.
-        self.predictor.reset(np.stack([object_pose] * 2), np.stack([manipulator] * 2))
+        self._start(object_pose, manipulator, info)
         self._prediction = object_pose
         info[self.info_key] = object_pose.copy()
         return obs, info
@@ -158,7 +157,7 @@ class PredictionObserver(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         info = dict(info)
         manipulator = self._manipulator(info, "step")
-        prediction = np.array(self.predictor.predict(manipulator), dtype=float)
+        prediction = np.array(self._estimate(manipulator, info), dtype=float)
         if prediction.shape != (7,):
             raise InvalidArgumentError(
                 f"{type(self.predictor).__name__}.predict returned shape {prediction.shape}; "
@@ -189,6 +188,15 @@ class PredictionObserver(gym.Wrapper):
             viewer._markers[:] = [m for m in viewer._markers if all(m is not o for o in ours)]
 
     # ------------------------------------------------------------------ internals
+    def _start(self, object_pose: np.ndarray, manipulator: np.ndarray, info: dict) -> None:
+        """Start the predictor at reset (subclasses with another interface override this)."""
+        # Frame 0 twice: the object is at rest when the episode starts.
+        self.predictor.reset(np.stack([object_pose] * 2), np.stack([manipulator] * 2))
+
+    def _estimate(self, manipulator: np.ndarray, info: dict) -> np.ndarray:
+        """The predictor's next object pose ``(7,)`` after a step."""
+        return self.predictor.predict(manipulator)
+
     def _poses(self, info: dict[str, Any], where: str) -> tuple[np.ndarray, np.ndarray]:
         missing = [k for k in (self._object_key, self.manipulator_key) if k not in info]
         if missing:
