@@ -26,6 +26,9 @@ for name in ("polyflap", "cylinder", "double_cylinder"):
     env = gym.make("kopt_gym/Push-v0", object=name)
     env.reset(seed=0)
     env.step(env.action_space.sample())
+env = gym.make("kopt_gym/Handover-v0", object="lego_toy")
+env.reset(seed=0)
+env.step(env.action_space.sample())
 import baselines, predictors
 from baselines.rl import experiment_ids, load_experiment  # configs shipped as package data
 for env_id in experiment_ids():
