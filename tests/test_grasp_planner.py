@@ -224,7 +224,8 @@ def test_a_short_handover_of_a_slowly_moving_can_succeeds():
             break
     assert info["outcome"] == "success"
     summary = policy.summary()
-    assert summary["ik_calls"] == summary["cycles"] > 0
+    # IK runs in every tracking cycle, not while the closed gripper holds the object.
+    assert 0 < summary["ik_calls"] <= summary["cycles"]
     assert summary["task_error"] is not None and summary["task_error"] >= 0
 
 
