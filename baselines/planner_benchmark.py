@@ -21,6 +21,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from baselines.handover_benchmark import run_episode
 from kopt_gym.envs.handover.env import OUTCOMES
 from kopt_gym.io import atomic_path, to_jsonable
 
@@ -58,26 +59,11 @@ def run_job(job: Job) -> dict[str, Any]:
     policy = _policy(variant, env, policy_kwargs)
     episodes = []
     for seed in seeds:
-        obs, info = env.reset(seed=seed)
-        policy.reset(obs, info)
-        env_time = policy_time = 0.0
-        release = None
-        steps = 0
-        while True:
-            t0 = time.perf_counter()
-            action = policy.act(obs, info)
-            t1 = time.perf_counter()
-            obs, _, terminated, truncated, info = env.step(action)
-            env_time += time.perf_counter() - t1
-            policy_time += t1 - t0
-            steps += 1
-            if release is None and info["released"]:
-                release = info["time"]
-            if terminated or truncated:
-                break
-        episode = {"seed": seed, "outcome": info["outcome"], "release_time": release,
-                   "steps": steps, "env_ms": 1e3 * env_time / steps,
-                   "policy_ms": 1e3 * policy_time / steps}  # fmt: skip
+        result = run_episode(env, policy, seed)
+        steps = result.steps
+        episode = {"seed": seed, "outcome": result.outcome, "release_time": result.release_time,
+                   "steps": steps, "env_ms": 1e3 * result.env_seconds / steps,
+                   "policy_ms": 1e3 * result.policy_seconds / steps}  # fmt: skip
         if hasattr(policy, "summary"):
             episode["summary"] = policy.summary()
             episode["trace"] = [
