@@ -30,7 +30,17 @@ __all__ = ["VARIANTS", "Job", "run_job", "run_jobs", "ik_comparison"]
 # Policy variants: keyword arguments of GraspPlannerPolicy ("scripted": the reference policy).
 VARIANTS: dict[str, dict[str, Any]] = {
     "planner": {},
-    "paper_de": {"extrapolate": False},  # the paper's DE IK on the raw tracked pose
+    # Algorithm 1 as published: pure DE IK on the raw tracked pose, the generator's first N
+    # (no antipodal or executability test), the generated jaw orientation only, and eq. (9)
+    # without the unreachable-grip penalty
+    "paper": {
+        "extrapolate": False,
+        "polish": False,
+        "antipodal": False,
+        "feasibility": False,
+        "jaw_symmetry": False,
+        "unreachable_penalty": 0.0,
+    },  # fmt: skip
     "fixed_grasp": {"delta_w": math.inf},
     "always_switch": {"delta_w": 0.0},
     "jacobian_ik": {"ik": "jacobian"},

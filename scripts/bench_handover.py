@@ -4,8 +4,9 @@
 - Table 1: ``--episodes`` trials per test object on ``random`` motion (nominal speed of
   ``baselines.handover_benchmark.MOTION_SETTINGS``): switches (global plans, eq. 11) in the first
   three trials, success rate, failure categories; the baselines (scripted reference policy with
-  the true pose, fixed grasp = never switch, always switch = delta_w 0, Jacobian IK, the paper's
-  DE IK without extrapolating the tracked pose) on ``--baseline-episodes`` trials per object.
+  the true pose, ``paper`` = Algorithm 1 as published (pure DE IK on the raw tracked pose, the
+  generator's first N, no antipodal / executability / jaw-symmetry tests), fixed grasp = never
+  switch, always switch = delta_w 0, Jacobian IK) on ``--baseline-episodes`` trials per object.
 - Table 2: N = 10 / 20 / 30 on the semi-controlled tracks (``track_translate`` +
   ``track_rotate``, tracking only for ``--track-seconds``) of big can, dishwash, lego toy:
   switches and average task-space error (eq. 9 of the followed trajectory).
@@ -45,7 +46,7 @@ from kopt_gym.io import atomic_path, to_jsonable  # noqa: E402
 TRACK_OBJECTS = ("big_can", "dishwash", "lego_toy")
 TRACKS = ("track_translate", "track_rotate")
 SECTIONS = ("table1", "baselines", "table2", "table3", "speed", "ik")
-BASELINES = ("scripted", "fixed_grasp", "always_switch", "jacobian_ik", "paper_de")
+BASELINES = ("scripted", "paper", "fixed_grasp", "always_switch", "jacobian_ik")
 
 
 def _track_stats(results: list[dict]) -> dict:

@@ -183,6 +183,58 @@ def test_hypotheses_on_a_test_object_lie_on_its_cloud_with_the_jaws_around_it(sc
     assert np.all(hyp.openings[:, 0] >= hyp.openings[:, -1])  # open at the approach
 
 
+def test_generated_grips_are_antipodal_and_executable_grasps_keep_off_the_persons_hand():
+    from baselines.grasp_planner.contact_model import GraspGenerator
+    from baselines.grasp_planner.feasibility import executable_hypotheses, gripper_spheres
+
+    env = gym.make("kopt_gym/Handover-v0", object="can", motion="random")
+    obs, info = env.reset(seed=0)
+    base = env.unwrapped
+    kinematics, checker = base.arm_kinematics(), base.collision_checker()
+    features = scan_features(info["object_scan"])
+    generator = default_generator()
+    model = generator.model
+    paper = GraspGenerator(model, antipodal=False).generate(features, None)
+    ours = generator.generate(features, None)
+    assert 0 < len(ours) < len(paper)  # the antipodal test rejects some grips
+
+    def person_clearance(hyp, k):
+        out = []
+        for j in range(len(hyp)):
+            spheres, radii, _ = gripper_spheres(kinematics, checker, float(hyp.openings[j, k]))
+            pose = hyp.local[j, k]
+            rot = geometry.as_rotation(pose[:4]).as_matrix()[0]
+            out.append(np.min(checker.person_distance(spheres @ rot.T + pose[4:]) - radii))
+        return np.array(out)
+
+    first = ours.first(20)
+    kept, report = executable_hypotheses(ours, 20, kinematics, checker)
+    assert len(kept) == 20 and report.feasible >= 20 and report.candidates == len(ours)
+    # the generator alone puts grasps on the person's fingers; the executable ones keep 2 cm
+    assert (person_clearance(first, -1) < 0.02).any()
+    assert (person_clearance(kept, -1) >= 0.02 - 1e-9).all()
+    assert (person_clearance(kept, 0) >= 0.02 - 1e-9).all()
+    with pytest.raises(InvalidArgumentError, match="n must be"):
+        executable_hypotheses(ours, 0, kinematics, checker)
+    env.close()
+
+
+def test_ik_polish_steps_converge_where_pure_de_stalls(scene):
+    base, obs, info, kinematics, _ = scene
+    current = obs["observation"][:7].astype(float)
+    far = current + np.array([0.8, -0.6, 0.6, 0.9, -1.0, 1.0, 1.5])  # 154 deg of tool rotation
+    goal = kinematics.tool_pose(far[None])
+    final = {}
+    for polish in (0, 1):
+        settings = IKSettings(population=4, max_generations=1, polish_steps=polish)
+        ik = DifferentialEvolutionIK(kinematics, None, settings, seed=0)
+        result = None
+        for _ in range(25):  # 25 anytime cycles
+            result = ik.solve(goal, current, warm=None if result is None else result.state)
+        final[polish] = geometry.rotation_error(result.tool[0], goal[0])
+    assert final[1] < math.radians(1) and final[0] > math.radians(5), np.degrees(final)
+
+
 def test_demonstrations_only_on_training_objects():
     assert {d.kind for d in scripted_demonstrations("train_can")} == {"pinch", "power"}
     with pytest.raises(InvalidArgumentError, match="training objects"):
@@ -235,8 +287,10 @@ def test_fig6_markers_are_drawn_in_the_frame():
     from baselines.grasp_planner.policy import GraspPlannerPolicy
     from baselines.grasp_planner.rendering import GraspPlanRender
 
+    # 320 x 240: the current grasp (on the can's top, away from the person's hand) covers a
+    # handful of pixels of the scene camera at this size, none at 160 x 120
     env = gym.make("kopt_gym/Handover-v0", object="big_can", render_mode="rgb_array",
-                   width=160, height=120)  # fmt: skip
+                   width=320, height=240)  # fmt: skip
     policy = GraspPlannerPolicy(env, n_hypotheses=5)
     wrapped = GraspPlanRender(env, policy)
     obs, info = wrapped.reset(seed=0)

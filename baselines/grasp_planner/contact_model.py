@@ -79,6 +79,9 @@ class PadGeometry:
 
 
 PADS = PadGeometry()
+ANTIPODAL_BAND = 0.006  # m: cloud points this close to a jaw's contact face are its contacts
+ANTIPODAL_ANGLE = math.radians(60.0)  # largest angle of their mean normal from the jaw axis
+ANTIPODAL_SPAN = 0.015  # m: the contacts must span this much of each pad's length (not an edge)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -217,8 +220,15 @@ def _contact_features(
 
 def _fit_jaws(poses: np.ndarray, features: SurfaceFeatures, pads: PadGeometry):
     """Centre each tool pose ``(C, 7)`` on the cloud slab between its jaws (shift along y);
-    returns the shifted poses, the slab widths ``(C,)`` (inf: empty slab) and whether the palm
-    or a finger's back would enter the cloud."""
+    returns the shifted poses, the slab widths ``(C,)`` (inf: empty slab), whether the palm
+    or a finger's back would enter the cloud, and whether the grip is antipodal.
+
+    Antipodal (the standard force-closure test of grasp detectors such as GPD and Dex-Net): the
+    cloud points within ``ANTIPODAL_BAND`` of each jaw face outwards towards that jaw (mean
+    normal within ``ANTIPODAL_ANGLE`` of the jaw axis) and span ``ANTIPODAL_SPAN`` along the
+    pad (a rim or an edge caught by the pads' tips slips). On a partial scan this also rejects
+    jaws closing across a single visible wall (the far side unseen, all normals one way),
+    which would pinch the surface's edge and slip."""
     local = _to_tool(poses, features.points)
     slab = _jaw_slab(local, pads)
     y = np.where(slab, local[..., 1], np.nan)
@@ -235,7 +245,21 @@ def _fit_jaws(poses: np.ndarray, features: SurfaceFeatures, pads: PadGeometry):
     centred = local[..., 1] - middle[:, None]
     palm = (local[..., 2] < pads.palm_z) & (local[..., 2] > pads.palm_z - 0.05)
     palm &= (np.abs(local[..., 0]) < 0.03) & (np.abs(centred) < MAX_OPENING / 2 + 0.012)
-    return shifted, width, palm.any(axis=1)
+    rot = geometry.as_rotation(poses[:, :4]).as_matrix()  # (C, 3, 3)
+    normal_y = np.einsum("cj,kj->ck", rot[:, :, 1], features.normals)  # (C, K) along the jaw
+    cos = math.cos(ANTIPODAL_ANGLE)
+    sides = []
+    for face, sign in ((high, 1.0), (low, -1.0)):
+        near = slab & (np.abs(local[..., 1] - face[:, None]) <= ANTIPODAL_BAND)
+        count = near.sum(axis=1)
+        mean = np.where(near, sign * normal_y, 0.0).sum(axis=1) / np.maximum(count, 1)
+        z = np.where(near, local[..., 2], np.nan)
+        with np.errstate(all="ignore"):
+            span = np.nanmax(np.where(count[:, None] > 0, z, 0.0), axis=1) - np.nanmin(
+                np.where(count[:, None] > 0, z, 0.0), axis=1
+            )
+        sides.append((count > 0) & (mean >= cos) & (span >= ANTIPODAL_SPAN))
+    return shifted, width, palm.any(axis=1), sides[0] & sides[1]
 
 
 class ContactModel:
@@ -271,7 +295,7 @@ class ContactModel:
             if demo.kind not in GRASP_KINDS:
                 raise InvalidArgumentError(f"unknown grasp kind {demo.kind!r}: {GRASP_KINDS}")
             cloud = clouds[demo.object_name]
-            pose, width, _ = _fit_jaws(demo.pose[None], cloud, pads)
+            pose, width, *_ = _fit_jaws(demo.pose[None], cloud, pads)
             if not np.isfinite(width[0]) or width[0] > MAX_OPENING:
                 continue
             feats, _ = _contact_features(pose, width, cloud, pads)
@@ -327,6 +351,8 @@ class GraspGenerator:
         waypoints: ``m``, waypoints per trajectory (>= 2: approach ... grip).
         approach_distance: m between the approach and the grip waypoints.
         min_separation: ``(m, rad)`` two kept grips must differ by at least one of these.
+        antipodal: keep only antipodal grips (see :func:`_fit_jaws`; the paper's generator
+            has no such test: False reproduces it).
         seed: seed of the candidates.
     """
 
@@ -338,6 +364,7 @@ class GraspGenerator:
         approach_distance: float = 0.10,
         min_separation: tuple[float, float] = (0.015, math.radians(25.0)),
         pads: PadGeometry = PADS,
+        antipodal: bool = True,
         seed: int = 0,
     ) -> None:
         if not (isinstance(waypoints, int) and waypoints >= 2):
@@ -350,12 +377,19 @@ class GraspGenerator:
         self.approach_distance = float(approach_distance)
         self.min_separation = min_separation
         self.pads = pads
+        self.antipodal = bool(antipodal)
         self.seed = seed
 
     def generate(
-        self, cloud: SurfaceFeatures, n: int | None = None, chunk: int = 500
+        self,
+        cloud: SurfaceFeatures,
+        n: int | None = None,
+        chunk: int = 500,
+        antipodal: bool | None = None,
     ) -> GraspHypotheses:
-        """Ranked trajectories on the cloud (object frame); ``n`` keeps the first n."""
+        """Ranked trajectories on the cloud (object frame); ``n`` keeps the first n;
+        ``antipodal`` overrides the generator's setting for this call."""
+        antipodal = self.antipodal if antipodal is None else bool(antipodal)
         rng = np.random.default_rng(self.seed)
         c = self.candidates
         point = rng.integers(0, len(cloud.points), c)
@@ -382,9 +416,11 @@ class GraspGenerator:
         widths = np.full(c, np.inf)
         for lo in range(0, c, chunk):
             part = slice(lo, lo + chunk)
-            shifted, width, palm = _fit_jaws(poses[part], cloud, self.pads)
+            shifted, width, palm, is_antipodal = _fit_jaws(poses[part], cloud, self.pads)
             poses[part], widths[part] = shifted, width
             ok = np.isfinite(width) & (width + 2 * self.pads.clearance <= MAX_OPENING) & ~palm
+            if antipodal:
+                ok &= is_antipodal
             if ok.any():
                 idx = np.flatnonzero(ok)
                 ll = self.model.grasp_log_likelihood(

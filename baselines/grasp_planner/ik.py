@@ -63,6 +63,11 @@ class IKSettings:
             ``8 G`` configurations (finite-difference Jacobian of eq. (8)'s residual) and is
             accepted only if the full objective (with collisions) improves.
         polish_damping: damping of those steps (in the residual's units).
+        polish_max_step: a polish step is tried at full, half and quarter length and clamped
+            to this largest joint change (rad), all four in one batched evaluation, and the best
+            is kept if it improves the objective: a full Gauss-Newton step on eq. (8)'s strongly
+            nonlinear rotation term can overshoot by tens of centimetres from a pose 60-170 deg
+            off, where the objective (with its collision terms) then rejects it.
     """
 
     population: int = 12
@@ -82,6 +87,7 @@ class IKSettings:
     time_budget: float | None = None
     polish_steps: int = 0
     polish_damping: float = 0.05
+    polish_max_step: float = 0.15
 
     def __post_init__(self) -> None:
         if not (isinstance(self.population, int) and self.population >= 4):
@@ -101,7 +107,7 @@ class IKSettings:
             raise InvalidArgumentError("IKSettings.time_budget must be > 0 s or None")
         for name in ("init_sigma", "proximity_weight", "limit_margin", "limit_weight",
                      "collision_margin", "person_margin", "collision_penalty",
-                "penetration_weight"):  # fmt: skip
+                "penetration_weight", "polish_max_step"):  # fmt: skip
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise InvalidArgumentError(f"IKSettings.{name} must be a finite number >= 0")
@@ -325,19 +331,26 @@ class DifferentialEvolutionIK:
             generations += 1
         pick = np.argmin(cost, axis=1)
         index = np.arange(n_problems)
+        scales = np.array([1.0, 0.5, 0.25])
         for _ in range(s.polish_steps):
             q_best = pop[index, pick]
-            candidate = self._gauss_newton(q_best, tool[index, pick], targets, openings)
-            c_base, c_error, c_coll, c_tool = self.evaluate(candidate[:, None], *args)
-            c_cost = c_base[:, 0] + self.proximity(candidate[:, None], current)[:, 0]
-            evaluations += n_problems * 9
-            better = c_cost < cost[index, pick]
-            ok = index[better]
-            slot = pick[better]
-            pop[ok, slot] = candidate[better]
-            cost[ok, slot], base[ok, slot] = c_cost[better], c_base[better, 0]
-            error[ok, slot], collides[ok, slot] = c_error[better, 0], c_coll[better, 0]
-            tool[ok, slot] = c_tool[better, 0]
+            step = self._gauss_newton(q_best, tool[index, pick], targets, openings) - q_best
+            largest = np.max(np.abs(step), axis=1, keepdims=True)  # (G, 1)
+            clamp = np.minimum(1.0, s.polish_max_step / np.maximum(largest, 1e-12))  # (G, 1)
+            factors = np.concatenate([scales[None].repeat(n_problems, 0), clamp], axis=1)
+            candidates = np.clip(q_best[:, None] + factors[..., None] * step[:, None],
+                                 self.low, self.high)  # (G, 4, 7)  # fmt: skip
+            c_base, c_error, c_coll, c_tool = self.evaluate(candidates, *args)
+            c_cost = c_base + self.proximity(candidates, current)  # (G, 3)
+            evaluations += n_problems * (7 + factors.shape[1])
+            k = np.argmin(c_cost, axis=1)
+            c_best = c_cost[index, k]
+            better = c_best < cost[index, pick]
+            ok, slot, kb = index[better], pick[better], k[better]
+            pop[ok, slot] = candidates[ok, kb]
+            cost[ok, slot], base[ok, slot] = c_best[better], c_base[ok, kb]
+            error[ok, slot], collides[ok, slot] = c_error[ok, kb], c_coll[ok, kb]
+            tool[ok, slot] = c_tool[ok, kb]
         state = IKState(pop, base, error, collides, tool, key)
         return IKResult(
             q=pop[index, pick].copy(),

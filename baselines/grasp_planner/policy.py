@@ -33,6 +33,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from baselines.grasp_planner.contact_model import GraspGenerator, default_generator, scan_features
+from baselines.grasp_planner.feasibility import executable_hypotheses
 from baselines.grasp_planner.hypotheses import GraspHypotheses, backed_off
 from baselines.grasp_planner.ik import DifferentialEvolutionIK, IKSettings, JacobianIK
 from baselines.grasp_planner.planners import LocalPlanner, PRMPlanner, densify
@@ -51,6 +52,7 @@ from kopt_gym.errors import InvalidArgumentError
 __all__ = ["GraspPlannerPolicy", "IK_METHODS", "CycleRecord"]
 
 IK_METHODS = ("de", "jacobian")
+_JAW_FLIP = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])  # 180 deg about the tool z axis
 
 
 class CycleRecord(dict):
@@ -74,8 +76,8 @@ class GraspPlannerPolicy:
         a: eq. (8)'s weight (paper 0.4).
         ik: ``"de"`` (the paper's differential-evolution IK) or ``"jacobian"`` (mink).
         ik_settings: :class:`IKSettings` of the DE IK (default: 8 individuals, 2 generations
-            per cycle plus one Gauss-Newton polish step, see :class:`IKSettings`; the
-            population carries over between cycles).
+            per cycle plus one Gauss-Newton polish step (``polish``), see :class:`IKSettings`;
+            the population carries over between cycles).
         extrapolate: predict the object pose to the present (constant velocity from the last
             two tracker updates, plus ``lead`` s for the servos' lag).
         lead: s the extrapolation looks ahead of the present.
@@ -83,11 +85,33 @@ class GraspPlannerPolicy:
         settle_time: s the tool must stay within ``grasp_tolerance`` ``(m, rad)`` of the
             approach waypoint before the grasp is permitted.
         approach_time: s from the approach to the grip waypoint.
+        grip_tolerance: ``(m, rad)`` the tool must be this close to the grip waypoint before
+            the gripper closes.
+        unreachable_penalty: eq. (9) units added to a trajectory whose grip waypoint the IK
+            does not reach within ``grip_tolerance`` without collision (0: the paper's
+            selection, which lets an approach pose win whose grasp cannot be executed; above
+            ``delta_w`` so that hysteresis does not keep such a grasp).
         collision_margin: m of clearance the IK keeps (the person's hand: ``IKSettings``).
         collision_penalty: eq. (8) units added to a colliding waypoint's error.
         global_planning_time: PRM time budget (s).
+        planner_margin: m of clearance the local and global planners keep from the table, the
+            person's hand and the object while tracking (the person moves between checks: at
+            0.1 m/s about 3 mm per cycle).
         permit_grasp: False tracks the object without ever grasping (the paper's
             semi-controlled experiments, Tables 2-3).
+        jaw_symmetry: the two coupled fingers make a grasp and its copy turned 180 deg about
+            the tool z axis the same grasp: follow, per trajectory, whichever of the two is
+            nearer in rotation to its last IK solution (the paper's eq. 8 would otherwise count
+            up to 180 deg of error for a grasp the gripper can take as it is). False: the
+            generated orientation only, as the paper.
+        feasibility: follow the first N *executable* trajectories (:mod:`.feasibility`: grips
+            backed off where the hand would enter the cloud, none at the person's hand);
+            False: the generator's first N, as the paper.
+        antipodal: generate antipodal grips only (:func:`.contact_model._fit_jaws`; False:
+            the learned ranking alone, as the paper).
+        polish: one batched Gauss-Newton step after the DE generations of each cycle (the
+            default settings; False: pure DE, the paper's solver). Ignored with
+            ``ik_settings``.
         seed: seeds the IK's evolution.
     """
 
@@ -106,10 +130,17 @@ class GraspPlannerPolicy:
         settle_time: float = 0.3,
         approach_time: float = 1.0,
         grasp_tolerance: tuple[float, float] = (0.025, math.radians(20.0)),
+        grip_tolerance: tuple[float, float] = (0.012, math.radians(15.0)),
+        unreachable_penalty: float = 5.0,
         collision_margin: float = 0.005,
         collision_penalty: float = 10.0,
         global_planning_time: float = 0.5,
+        planner_margin: float = 0.0,
         permit_grasp: bool = True,
+        jaw_symmetry: bool = True,
+        feasibility: bool = True,
+        antipodal: bool = True,
+        polish: bool = True,
         seed: int = 0,
     ) -> None:
         if not (isinstance(n_hypotheses, int | np.integer) and n_hypotheses >= 1):
@@ -136,6 +167,8 @@ class GraspPlannerPolicy:
         self.settle_time = check_threshold("settle_time", settle_time)
         self.approach_time = check_threshold("approach_time", approach_time, 0.05)
         self.grasp_tolerance = tuple(float(t) for t in grasp_tolerance)
+        self.grip_tolerance = tuple(float(t) for t in grip_tolerance)
+        self.unreachable_penalty = check_threshold("unreachable_penalty", unreachable_penalty)
         self.collision_penalty = float(collision_penalty)
         self.dt = self.env.dt
         self.max_step = robot.MAX_JOINT_SPEED * self.dt
@@ -144,13 +177,18 @@ class GraspPlannerPolicy:
         self.generator = generator if generator is not None else default_generator()
         settings = ik_settings or IKSettings(
             a=self.a, collision_margin=collision_margin, collision_penalty=collision_penalty,
-            population=8, max_generations=2, polish_steps=1,
+            population=8, max_generations=2, polish_steps=1 if polish else 0,
         )  # fmt: skip
         self.ik_settings = settings
         self.seed = seed
         self.global_planning_time = float(global_planning_time)
+        self.planner_margin = check_threshold("planner_margin", planner_margin, 0.0, 0.1)
         self.collision_margin = float(collision_margin)
         self.permit_grasp = bool(permit_grasp)
+        self.jaw_symmetry = bool(jaw_symmetry)
+        self.feasibility = bool(feasibility)
+        self.antipodal = bool(antipodal)
+        self.feasibility_report = None
         self.checker = None
         self.hypotheses: GraspHypotheses | None = None
         self.reset()
@@ -164,6 +202,7 @@ class GraspPlannerPolicy:
         self.phase_time = 0.0
         self.settled = 0.0
         self.switches = 0
+        self.aborts = 0
         self.ik_calls = 0
         self.path: np.ndarray | None = None
         self.path_index = 0
@@ -172,6 +211,8 @@ class GraspPlannerPolicy:
         self.grip_state = None
         self.last_solution: np.ndarray | None = None
         self.last_errors: np.ndarray | None = None
+        self.last_tool: np.ndarray | None = None  # (N, 7) FK of each approach solution
+        self.flipped: np.ndarray | None = None  # (N,) bool: follow the jaw-symmetric copy
         self.selector = HysteresisSelector(self.delta_w if math.isfinite(self.delta_w) else 0.0)
         self._track_history: list[tuple[float, np.ndarray]] = []
         self._time = 0.0
@@ -185,20 +226,28 @@ class GraspPlannerPolicy:
         scan = info["object_scan"]
         features = scan_features(scan)
         tracked = np.asarray(obs["desired_goal"], dtype=float)
-        self.hypotheses = self.generator.generate(features, self.n_hypotheses).with_reference(
-            tracked
-        )
         self.checker = self.env.collision_checker(scan.points)
+        if self.feasibility:
+            ranked = self.generator.generate(features, None, antipodal=self.antipodal)
+            hypotheses, self.feasibility_report = executable_hypotheses(
+                ranked, self.n_hypotheses, self.kinematics, self.checker
+            )
+        else:
+            hypotheses = self.generator.generate(features, self.n_hypotheses,
+                                                 antipodal=self.antipodal)  # fmt: skip
+            self.feasibility_report = None
+        self.hypotheses = hypotheses.with_reference(tracked)
         self.de = DifferentialEvolutionIK(self.kinematics, self.checker, self.ik_settings,
                                           seed=self.seed)  # fmt: skip
         self.jacobian = (
             JacobianIK(self.kinematics, self.checker, a=self.a) if self.ik_method == "jacobian"
             else None
         )  # fmt: skip
-        self.local = LocalPlanner(self.checker, self.max_step, margin=0.0)
+        self.local = LocalPlanner(self.checker, self.max_step, margin=self.planner_margin)
         self.prm = PRMPlanner(self.checker, self.kinematics.joint_limits,
-                              self.global_planning_time, margin=0.0)  # fmt: skip
+                              self.global_planning_time, margin=self.planner_margin)  # fmt: skip
         self.command = np.clip(obs["observation"][OBS_SLICES["joint_angles"]], self.low, self.high)
+        self.flipped = np.zeros(len(self.hypotheses), dtype=bool)
 
     # ------------------------------------------------------------------ Algorithm 1
     def act(self, obs: dict, info: dict | None = None) -> np.ndarray:
@@ -224,7 +273,8 @@ class GraspPlannerPolicy:
             goal = self._approach_cycle(object_pose, tool, record)
         elif self.phase == "close":
             goal = self._grip_goal(object_pose, 1.0, record)
-            gripper, release = -1.0, 1.0
+            # let the person go only while the jaws hold something (not closed on nothing)
+            gripper, release = -1.0, 1.0 if opening > 0.004 else -1.0
             if self.phase_time > 1.5 and opening < 0.004:  # closed on nothing: back to tracking
                 self._enter("track")
                 self.selector.reset()
@@ -275,7 +325,7 @@ class GraspPlannerPolicy:
     def _track_cycle(self, object_pose: np.ndarray, tool: np.ndarray, record: dict) -> np.ndarray:
         hyp = self.hypotheses
         n, m = hyp.local.shape[:2]
-        world = hyp.world(object_pose)  # eqs. (4)-(6): (N, m, 7)
+        world = self._world(object_pose, tool)  # eqs. (4)-(6): (N, m, 7)
         arm_only = np.zeros((n, m), dtype=bool)
         arm_only[:, -1] = True
         t0 = time.perf_counter()
@@ -290,7 +340,15 @@ class GraspPlannerPolicy:
         self.ik_state = result.state
         solutions = result.q.reshape(n, m, 7)
         self.last_solution = solutions
+        self.last_tool = result.tool.reshape(n, m, 7)[:, 0]
         errors = eps.reshape(n, m).mean(axis=1)  # eq. (9)
+        grip_tool = result.tool.reshape(n, m, 7)[:, -1]
+        executable = (
+            (geometry.position_error(grip_tool, world[:, -1]) < self.grip_tolerance[0])
+            & (geometry.rotation_error(grip_tool, world[:, -1]) < self.grip_tolerance[1])
+            & ~result.collides.reshape(n, m)[:, -1]
+        )
+        errors = errors + np.where(executable, 0.0, self.unreachable_penalty)
         self.last_errors = errors
         if math.isfinite(self.delta_w) or self.selector.current is None:
             r, changed = self.selector.select(errors)  # eq. (10)
@@ -330,6 +388,7 @@ class GraspPlannerPolicy:
             geometry.position_error(tool, approach) < self.grasp_tolerance[0]
             and geometry.rotation_error(tool, approach) < self.grasp_tolerance[1]
             and not result.collides.reshape(n, m)[r].any()
+            and executable[r]
         )
         self.settled = self.settled + self.dt if within else 0.0
         if self.permit_grasp and self.settled >= self.settle_time and self.path is None:
@@ -337,6 +396,27 @@ class GraspPlannerPolicy:
             self.grip_state = None
             self._grip_q = solutions[r]
         return nxt
+
+    def _local(self) -> np.ndarray:
+        """``(N, m, 7)`` the trajectories in the object frame, each in its followed jaw
+        orientation (:attr:`flipped`)."""
+        local = self.hypotheses.local
+        if self.flipped is None or not self.flipped.any():
+            return local
+        return np.where(self.flipped[:, None, None], geometry.compose(local, _JAW_FLIP), local)
+
+    def _world(self, object_pose: np.ndarray, tool: np.ndarray) -> np.ndarray:
+        """Eqs. (4)-(6) for the object at ``object_pose``, after choosing per trajectory the
+        jaw orientation nearer to its last IK solution (the current tool at the start)."""
+        world = self.hypotheses.world(object_pose)  # (N, m, 7) as generated
+        if not self.jaw_symmetry:
+            return world
+        reference = self.last_tool if self.last_tool is not None else tool[None]
+        turned = geometry.compose(world[:, 0], _JAW_FLIP)
+        self.flipped = geometry.rotation_error(turned, reference) < geometry.rotation_error(
+            world[:, 0], reference
+        )
+        return np.where(self.flipped[:, None, None], geometry.compose(world, _JAW_FLIP), world)
 
     def _follow_path(self) -> np.ndarray:
         """Advance along the global path by at most the joint speed limits."""
@@ -362,8 +442,9 @@ class GraspPlannerPolicy:
         (0) to the grip waypoint (1), relative to the moving object."""
         hyp = self.hypotheses
         r = self.selector.current
-        grip_local = hyp.local[r, -1]
-        distance = geometry.position_error(hyp.local[r, 0], grip_local)
+        local = self._local()
+        grip_local = local[r, -1]
+        distance = geometry.position_error(local[r, 0], grip_local)
         target_local = backed_off(grip_local, distance * (1.0 - fraction))
         target = geometry.compose(object_pose, target_local)
         t0 = time.perf_counter()
@@ -379,10 +460,23 @@ class GraspPlannerPolicy:
         return result.q[0]
 
     def _approach_cycle(self, object_pose, tool, record) -> np.ndarray:
+        """Approach along the min-jerk profile; close once the tool is at the grip waypoint
+        (``grip_tolerance``), or give up after ``approach_time + 1.5`` s and track again (closing
+        where the arm could not follow would pinch the object's edge or nothing)."""
         fraction = float(min_jerk(np.array(min(self.phase_time / self.approach_time, 1.0))))
         goal = self._grip_goal(object_pose, fraction, record)
-        if self.phase_time >= self.approach_time + 0.2:
-            self._enter("close")
+        if self.phase_time >= self.approach_time:
+            grip = geometry.compose(object_pose, self._local()[self.selector.current, -1])
+            at_grip = (
+                geometry.position_error(tool, grip) < self.grip_tolerance[0]
+                and geometry.rotation_error(tool, grip) < self.grip_tolerance[1]
+            )
+            if at_grip:
+                self._enter("close")
+            elif self.phase_time >= self.approach_time + 1.5:
+                self.aborts += 1
+                self._enter("track")
+                self.selector.reset()
         return goal
 
     def _enter(self, phase: str) -> None:
@@ -403,6 +497,7 @@ class GraspPlannerPolicy:
             "changes": self.selector.changes,
             "task_error": float(np.mean([r["error"] for r in track])) if track else None,
             "ik_calls": self.ik_calls,
+            "aborted_approaches": self.aborts,
             "cycles": len(self.records),
             "cycle_ms_median": None if cycle is None else 1e3 * float(np.median(cycle)),
             "cycle_ms_mean": None if cycle is None else 1e3 * float(np.mean(cycle)),
@@ -414,7 +509,7 @@ class GraspPlannerPolicy:
         if self.hypotheses is None or not self._track_history:
             return []
         pose = self._track_history[-1][1]
-        world = self.hypotheses.world(pose)[:, -1]
+        world = geometry.compose(pose, self._local()[:, -1])  # = hypotheses.world(pose)
         r = self.selector.current
         nxt = self.selector.next_best(self.last_errors) if self.last_errors is not None else None
         roles = [

@@ -614,14 +614,7 @@ class ArmCollisionChecker:
             local = _to_frame(hand, centres)  # (3, S, B) in the grip frame
             near = _near(local, self._person_centre, self._person_radius + radius)
             if near.any():
-                pts = local[:, near]  # (3, N)
-                d = np.full(pts.shape[1], np.inf)
-                for g in self._capsules:
-                    segment = _segment_distance(pts, np.asarray(g.a), np.asarray(g.b))
-                    d = np.minimum(d, segment - g.size[0])
-                for g in self._boxes:
-                    box = _box_sdf(pts - np.asarray(g.a)[:, None], np.asarray(g.size))
-                    d = np.minimum(d, box)
+                d = self._person_sdf(local[:, near])
                 person_d[near] = d - np.broadcast_to(radius, near.shape)[near]
         object_d = np.full((n_spheres, batch), np.inf, dtype=np.float32)
         local = _to_frame(poses, centres)
@@ -643,6 +636,31 @@ class ArmCollisionChecker:
             object=self._per_link(object_d),
             self_collision=self_d.astype(np.float64),
         )
+
+    def _person_sdf(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance ``(N,)`` of points ``(3, N)`` (the person's grip frame) to the
+        person's hand and forearm."""
+        d = np.full(points.shape[1], np.inf)
+        for g in self._capsules:
+            segment = _segment_distance(points, np.asarray(g.a), np.asarray(g.b))
+            d = np.minimum(d, segment - g.size[0])
+        for g in self._boxes:
+            d = np.minimum(d, _box_sdf(points - np.asarray(g.a)[:, None], np.asarray(g.size)))
+        return d
+
+    def person_distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance ``(N,)`` (m) of points ``(N, 3)`` given in the *object* frame to the
+        person's hand and forearm (rigidly attached to the object)."""
+        points = np.asarray(points, dtype=float)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise InvalidArgumentError(f"points must be (N, 3), got {points.shape}")
+        grip = geometry.inverse(self.hand_in_object)  # object frame -> person's grip frame
+        rot = geometry.as_rotation(grip[:4]).as_matrix()[0]
+        return self._person_sdf((points @ rot.T + grip[4:]).T)
+
+    def object_distance(self, points: np.ndarray) -> np.ndarray:
+        """Distance ``(N,)`` (m) of points ``(N, 3)`` (object frame) to the nearest object point."""
+        return self._tree.query(np.asarray(points, dtype=float))[0]
 
     def _per_link(self, values: np.ndarray) -> np.ndarray:
         """``(S, B)`` per sphere -> ``(B, L)`` float64 minimum per chain body (inf: none)."""
