@@ -57,9 +57,10 @@ _JAW_FLIP = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])  # 180 deg about the t
 
 class CycleRecord(dict):
     """One control cycle's record: ``time`` (s), ``phase``, ``current`` (r), ``next_best``,
-    ``error`` (eps_r, eq. 9), ``best_error``, ``planner`` (``local``/``global``/``path``/
-    ``grasp``), ``switch`` (a global plan started), ``changed`` (r changed), ``ik_seconds``,
-    ``cycle_seconds``, ``ik_calls``."""
+    ``error`` (eps_r, eq. 9), ``best_error``, ``selection_error`` (eq. 9 plus the
+    unreachable-grip penalty, what eq. 10 compares), ``executable``, ``planner``
+    (``local``/``global``/``path``/``grasp``), ``switch`` (a global plan started), ``changed``
+    (r changed), ``ik_seconds``, ``cycle_seconds``, ``ik_calls``."""
 
 
 class GraspPlannerPolicy:
@@ -341,14 +342,14 @@ class GraspPlannerPolicy:
         solutions = result.q.reshape(n, m, 7)
         self.last_solution = solutions
         self.last_tool = result.tool.reshape(n, m, 7)[:, 0]
-        errors = eps.reshape(n, m).mean(axis=1)  # eq. (9)
+        paper_errors = eps.reshape(n, m).mean(axis=1)  # eq. (9)
         grip_tool = result.tool.reshape(n, m, 7)[:, -1]
         executable = (
             (geometry.position_error(grip_tool, world[:, -1]) < self.grip_tolerance[0])
             & (geometry.rotation_error(grip_tool, world[:, -1]) < self.grip_tolerance[1])
             & ~result.collides.reshape(n, m)[:, -1]
         )
-        errors = errors + np.where(executable, 0.0, self.unreachable_penalty)
+        errors = paper_errors + np.where(executable, 0.0, self.unreachable_penalty)
         self.last_errors = errors
         if math.isfinite(self.delta_w) or self.selector.current is None:
             r, changed = self.selector.select(errors)  # eq. (10)
@@ -356,7 +357,9 @@ class GraspPlannerPolicy:
             r, changed = self.selector.current, False
         goal = solutions[r, 0]  # c_1r
         record.update(current=r, next_best=self.selector.next_best(errors),
-                      error=float(errors[r]), best_error=float(errors.min()), changed=changed,
+                      error=float(paper_errors[r]), best_error=float(paper_errors.min()),
+                      selection_error=float(errors[r]), executable=bool(executable[r]),
+                      changed=changed,
                       task_error=float(result.error.reshape(n, m)[r, 0]))  # fmt: skip
         opening = float(hyp.openings[r, 0])
         person = True
@@ -367,8 +370,10 @@ class GraspPlannerPolicy:
         elif use_global_planner(self.command, goal, self.delta_c):  # eq. (11)
             planner = "global"
             plan = self.prm.plan(self.command, goal, object_pose, opening, person)
-            record["switch"] = True
-            self.switches += 1
+            retry = bool(self.records) and self.records[-1].get("plan_method") == "failed"
+            if not retry:  # a retry after a failed plan is the same switch
+                record["switch"] = True
+                self.switches += 1
             if plan.path is not None:
                 self.path = densify(plan.path, 0.05)
                 self.path_index = 0
