@@ -95,6 +95,9 @@ class GraspPlannerPolicy:
         collision_margin: m of clearance the IK keeps (the person's hand: ``IKSettings``).
         collision_penalty: eq. (8) units added to a colliding waypoint's error.
         global_planning_time: PRM time budget (s).
+        replan_interval: s of local steps after a failed PRM query before the next one (each
+            query may take ``global_planning_time``; retrying every cycle stalls the control
+            loop).
         planner_margin: m of clearance the local and global planners keep from the table, the
             person's hand and the object while tracking (the person moves between checks: at
             0.1 m/s about 3 mm per cycle).
@@ -137,6 +140,7 @@ class GraspPlannerPolicy:
         collision_penalty: float = 10.0,
         global_planning_time: float = 0.5,
         planner_margin: float = 0.0,
+        replan_interval: float = 0.5,
         permit_grasp: bool = True,
         jaw_symmetry: bool = True,
         feasibility: bool = True,
@@ -184,6 +188,7 @@ class GraspPlannerPolicy:
         self.seed = seed
         self.global_planning_time = float(global_planning_time)
         self.planner_margin = check_threshold("planner_margin", planner_margin, 0.0, 0.1)
+        self.replan_interval = check_threshold("replan_interval", replan_interval, 0.0, 10.0)
         self.collision_margin = float(collision_margin)
         self.permit_grasp = bool(permit_grasp)
         self.jaw_symmetry = bool(jaw_symmetry)
@@ -217,6 +222,8 @@ class GraspPlannerPolicy:
         self.selector = HysteresisSelector(self.delta_w if math.isfinite(self.delta_w) else 0.0)
         self._track_history: list[tuple[float, np.ndarray]] = []
         self._time = 0.0
+        self._replan_after = 0.0  # s: no PRM query before this time (after a failed one)
+        self._replanning = False  # the last PRM query failed and its switch is not over
         if obs is None:
             return
         if info is None or "object_scan" not in info or info["object_scan"] is None:
@@ -367,13 +374,16 @@ class GraspPlannerPolicy:
             planner = "path"
             self.path[-1] = goal  # the object moved: re-target the path's end
             nxt = self._follow_path()
-        elif use_global_planner(self.command, goal, self.delta_c):  # eq. (11)
+        elif (use_global_planner(self.command, goal, self.delta_c)  # eq. (11)
+              and self._time >= self._replan_after):  # fmt: skip
             planner = "global"
             plan = self.prm.plan(self.command, goal, object_pose, opening, person)
-            retry = bool(self.records) and self.records[-1].get("plan_method") == "failed"
-            if not retry:  # a retry after a failed plan is the same switch
+            if not self._replanning:  # a retry after a failed plan is the same switch
                 record["switch"] = True
                 self.switches += 1
+            self._replanning = plan.path is None
+            if plan.path is None:  # the PRM is not real-time: local steps for a while
+                self._replan_after = self._time + self.replan_interval
             if plan.path is not None:
                 self.path = densify(plan.path, 0.05)
                 self.path_index = 0
@@ -385,6 +395,8 @@ class GraspPlannerPolicy:
         else:
             planner = "local"
             self.path = None
+            if not use_global_planner(self.command, goal, self.delta_c):
+                self._replanning = False
             nxt, _ = self.local.step(self.command, goal, object_pose, opening, person)
         record["planner"] = planner
         # permission to grasp: the tool has stayed at the approach waypoint
