@@ -126,7 +126,14 @@ def run_jobs(
             futures = {pool.submit(run_job, job): (i, path) for i, job, path in todo}
             for future in concurrent.futures.as_completed(futures):
                 i, path = futures[future]
-                done(i, path, future.result())
+                try:
+                    result = future.result()
+                except Exception as exc:
+                    # stop now (finished jobs are cached: a rerun resumes) instead of letting
+                    # the pool finish every queued job only to discard it
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise RuntimeError(f"handover job {jobs[i][:3]} failed: {exc}") from exc
+                done(i, path, result)
     return [results[i] for i in range(len(jobs))]
 
 

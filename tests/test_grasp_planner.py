@@ -3,6 +3,7 @@ the grasp generator and a short handover."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 
@@ -233,6 +234,22 @@ def test_ik_polish_steps_converge_where_pure_de_stalls(scene):
             result = ik.solve(goal, current, warm=None if result is None else result.state)
         final[polish] = geometry.rotation_error(result.tool[0], goal[0])
     assert final[1] < math.radians(1) and final[0] > math.radians(5), np.degrees(final)
+
+
+def test_a_one_sided_scan_falls_back_to_the_learned_ranking(scene):
+    base, obs, info, kinematics, checker = scene
+    scan = info["object_scan"]
+    features = scan_features(scan)
+    generator = default_generator()
+    generator.generate(features, 5)
+    assert not generator.antipodal_fallback
+    # the points whose normals face the cameras' mean direction: one wall, no opposite face
+    facing = features.normals @ np.array([1.0, 0.0, 0.0]) < -0.7
+    one_sided = dataclasses.replace(features, **{
+        k: getattr(features, k)[facing] for k in ("points", "normals", "tangents", "curvature")
+    })  # fmt: skip
+    hyp = generator.generate(one_sided, 5)
+    assert generator.antipodal_fallback and len(hyp) >= 1
 
 
 def test_demonstrations_only_on_training_objects():

@@ -378,6 +378,7 @@ class GraspGenerator:
         self.min_separation = min_separation
         self.pads = pads
         self.antipodal = bool(antipodal)
+        self.antipodal_fallback = False
         self.seed = seed
 
     def generate(
@@ -388,7 +389,8 @@ class GraspGenerator:
         antipodal: bool | None = None,
     ) -> GraspHypotheses:
         """Ranked trajectories on the cloud (object frame); ``n`` keeps the first n;
-        ``antipodal`` overrides the generator's setting for this call."""
+        ``antipodal`` overrides the generator's setting for this call (if no antipodal grip
+        fits, the others are ranked and :attr:`antipodal_fallback` is set)."""
         antipodal = self.antipodal if antipodal is None else bool(antipodal)
         rng = np.random.default_rng(self.seed)
         c = self.candidates
@@ -414,19 +416,27 @@ class GraspGenerator:
         poses = _frames(approach, jaw, centre)
         scores = np.full(c, -np.inf)
         widths = np.full(c, np.inf)
+        antipodal_ok = np.zeros(c, dtype=bool)
         for lo in range(0, c, chunk):
             part = slice(lo, lo + chunk)
             shifted, width, palm, is_antipodal = _fit_jaws(poses[part], cloud, self.pads)
             poses[part], widths[part] = shifted, width
+            antipodal_ok[part] = is_antipodal
             ok = np.isfinite(width) & (width + 2 * self.pads.clearance <= MAX_OPENING) & ~palm
-            if antipodal:
-                ok &= is_antipodal
             if ok.any():
                 idx = np.flatnonzero(ok)
                 ll = self.model.grasp_log_likelihood(
                     shifted[idx], width[idx], kinds[part][idx], cloud, self.pads
                 )
                 scores[lo + idx] = ll
+        # antipodal grips only, unless the scan shows none (a side never seen, e.g. a box's
+        # far face): then the learned ranking alone, as the paper, and ``antipodal_fallback``
+        self.antipodal_fallback = False
+        if antipodal:
+            if np.any(np.isfinite(scores) & antipodal_ok):
+                scores = np.where(antipodal_ok, scores, -np.inf)
+            else:
+                self.antipodal_fallback = True
         order = np.argsort(-scores)
         order = order[np.isfinite(scores[order])]
         keep: list[int] = []

@@ -240,10 +240,12 @@ class GraspPlannerPolicy:
             hypotheses, self.feasibility_report = executable_hypotheses(
                 ranked, self.n_hypotheses, self.kinematics, self.checker
             )
+            self.antipodal_fallback = self.generator.antipodal_fallback
         else:
             hypotheses = self.generator.generate(features, self.n_hypotheses,
                                                  antipodal=self.antipodal)  # fmt: skip
             self.feasibility_report = None
+            self.antipodal_fallback = self.generator.antipodal_fallback
         self.hypotheses = hypotheses.with_reference(tracked)
         self.de = DifferentialEvolutionIK(self.kinematics, self.checker, self.ik_settings,
                                           seed=self.seed)  # fmt: skip
@@ -515,6 +517,10 @@ class GraspPlannerPolicy:
             "task_error": float(np.mean([r["error"] for r in track])) if track else None,
             "ik_calls": self.ik_calls,
             "aborted_approaches": self.aborts,
+            "antipodal_fallback": bool(getattr(self, "antipodal_fallback", False)),
+            "feasible_hypotheses": None
+            if self.feasibility_report is None
+            else self.feasibility_report.feasible,
             "cycles": len(self.records),
             "cycle_ms_median": None if cycle is None else 1e3 * float(np.median(cycle)),
             "cycle_ms_mean": None if cycle is None else 1e3 * float(np.mean(cycle)),
