@@ -25,6 +25,8 @@ _ENVS = {
     "kopt_gym/ShadowHandTrack-v0": ("kopt_gym.envs.shadow_hand:ShadowHandTrackEnv", 200),
     # 30 s at 30 Hz: the paper's handover trials ran about half a minute.
     "kopt_gym/Handover-v0": ("kopt_gym.envs.handover.env:HandoverEnv", 900),
+    # 15 s at 30 Hz: the paper's multi-contact lift (sec. V).
+    "kopt_gym/MultiContactLift-v0": ("kopt_gym.envs.lift.env:LiftEnv", 450),
 }
 ENV_IDS = tuple(_ENVS)
 

@@ -1,6 +1,7 @@
 """The kopt-gym environments (registered in :mod:`kopt_gym.registration`)."""
 
 from kopt_gym.envs.handover import HANDOVER_OBJECTS, HandoverEnv
+from kopt_gym.envs.lift import LIFT_OBJECTS, LiftEnv
 from kopt_gym.envs.push import PUSH_OBJECTS, PushEnv
 from kopt_gym.envs.push_goal import PushGoalEnv
 from kopt_gym.envs.shadow_hand import HAND_OBJECTS, ShadowHandTrackEnv
@@ -13,4 +14,6 @@ __all__ = [
     "HAND_OBJECTS",
     "HandoverEnv",
     "HANDOVER_OBJECTS",
+    "LiftEnv",
+    "LIFT_OBJECTS",
 ]
