@@ -1,0 +1,98 @@
+"""The on-the-fly object scan of MultiContactLift-v0: points on the object's surface within the
+depth noise, none on the table or the fingers, in the object frame, covering what the camera
+sees."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+import kopt_gym  # noqa: F401  (registers the envs)
+from kopt_gym import geometry
+from kopt_gym.envs.lift import LIFT_OBJECTS, LiftEnv
+from kopt_gym.envs.lift.scene import TABLE_HEIGHT
+from kopt_gym.scanner import DepthCamera, DepthNoise
+
+ZERO = np.zeros(7, dtype=np.float32)
+
+
+def _make(**kwargs) -> LiftEnv:
+    return gym.make("kopt_gym/MultiContactLift-v0", **kwargs).unwrapped
+
+
+def surface_distance(model: mujoco.MjModel, points: np.ndarray) -> np.ndarray:
+    """Signed distance (m) of object-frame points ``(N, 3)`` to the union of the object's box and
+    cylinder collision geoms (exact, independent of the scanner): < 0 inside."""
+    body = model.body("object").id
+    per_geom = []
+    for g in np.flatnonzero((model.geom_bodyid == body) & (model.geom_contype != 0)):
+        pose = np.concatenate([model.geom_quat[g], model.geom_pos[g]])
+        local = geometry.transform_points(geometry.inverse(pose), points)
+        size = model.geom_size[g]
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+            q = np.abs(local) - size
+        elif model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            radial = np.linalg.norm(local[:, :2], axis=1) - size[0]
+            q = np.stack([radial, np.abs(local[:, 2]) - size[1]], axis=1)
+        else:
+            raise AssertionError(f"unexpected geom type {model.geom_type[g]}")
+        outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+        per_geom.append(outside + np.minimum(q.max(axis=1), 0.0))
+    return np.min(per_geom, axis=0)
+
+
+@pytest.mark.parametrize("name", list(LIFT_OBJECTS))
+def test_scan_points_lie_on_the_object_surface_within_the_depth_noise(name):
+    env = _make(object=name)
+    _, info = env.reset(seed=0)
+    scan = info["object_scan"]
+    assert scan is env.object_scan and len(scan) > 500
+    assert (scan.body_ids == env.index.object_body).all()  # segmented: object only
+    np.testing.assert_allclose(scan.frame_pose, info["object_pose"])  # object frame
+    distance = surface_distance(env.model, scan.points)
+    # axial noise sigma(z) at the cameras' 0.5 m (Kinect model): ~1.2 mm; the error along the
+    # surface normal is at most the axial one
+    sigma = env.depth_camera.noise.std(0.5)
+    assert np.abs(distance).max() < 5 * sigma
+    assert np.quantile(np.abs(distance), 0.99) < 3 * sigma
+    assert np.abs(distance).mean() > 0.2 * sigma  # the noise is there
+    # nothing on the table (the object's lowest scanned points are on its sides, above it)
+    world = scan.world_points()
+    assert world[:, 2].min() > TABLE_HEIGHT + 0.002
+
+
+def test_noiseless_scan_is_exact_and_the_partial_cloud_misses_the_bottom():
+    camera = DepthCamera(noise=DepthNoise.noiseless())
+    env = _make(object="box", depth_camera=camera)
+    _, info = env.reset(seed=1)
+    points = info["object_scan"].points
+    np.testing.assert_allclose(surface_distance(env.model, points), 0.0, atol=1e-6)
+    half = env.model.geom("object_body").size  # (3,) half sizes of the carton
+    # both long sides, both ends and the top are seen; the bottom face (on the table) never
+    for axis in range(3):
+        assert (points[:, axis] > half[axis] - 1e-4).sum() > 20, axis
+        if axis < 2:
+            assert (points[:, axis] < -half[axis] + 1e-4).sum() > 20, axis
+    assert not (points[:, 2] < -half[2] + 1e-4).any()
+
+
+def test_a_scan_during_the_grasp_keeps_no_finger_points_and_same_seed_same_scan():
+    env = _make(object="stapler")
+    env.reset(seed=2)
+    for _ in range(int(env.reference.grasp_time / env.dt) + 5):
+        _, _, _, _, info = env.step(ZERO)
+    assert info["link_contacts"].all()  # the fingers are on the object
+    scan = env.scan_object(rng=0)
+    assert (scan.body_ids == env.index.object_body).all()
+    sigma = env.depth_camera.noise.std(0.5)
+    assert np.abs(surface_distance(env.model, scan.points)).max() < 5 * sigma
+    # no point near a finger capsule's axis (fingers occlude, they are not scanned)
+    world = scan.world_points()
+    for k in range(3):
+        axis = geometry.transform_points(info["finger_pose"][k], info["link_spheres"][k, :, :3])
+        gaps = np.linalg.norm(world[:, None] - axis[None], axis=2).min(axis=1)
+        assert gaps.min() > info["link_spheres"][k, 0, 3] - 1e-3
+    assert scan == env.scan_object(rng=0)
+    assert scan != env.scan_object(rng=1)
