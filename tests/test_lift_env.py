@@ -158,3 +158,23 @@ def test_bad_arguments_name_the_problem_and_the_valid_values():
         env.step(np.zeros(3))
     with pytest.raises(InvalidArgumentError, match="finite"):
         env.step(np.full(7, np.inf))
+
+
+def test_hand_state_from_links_inverts_the_hands_kinematics():
+    from kopt_gym.envs.lift.hand import hand_state_from_links
+
+    env = _make(object="bottle")
+    env.reset(seed=5)
+    rng = np.random.default_rng(0)
+    links, palms, angles = [], [], []
+    for _ in range(90):  # random residuals: tilted wrist, any closing
+        _, _, _, _, info = env.step(rng.uniform(-1, 1, 7))
+        links.append(info["finger_pose"])
+        palms.append(info["wrist_pose"])
+        angles.append(env.data.qpos[env.index.finger_qpos].copy())
+    palm, q = hand_state_from_links(np.array(links))  # batched over frames
+    assert geometry.position_error(palm, np.array(palms)).max() < 1e-9
+    assert geometry.rotation_error(palm, np.array(palms)).max() < 1e-9
+    np.testing.assert_allclose(q, np.array(angles), atol=1e-9)
+    with pytest.raises(InvalidArgumentError, match=r"\(\.\.\., 3, 7\)"):
+        hand_state_from_links(np.zeros((4, 7)))

@@ -18,6 +18,7 @@ from kopt_gym.envs.lift.scene import (
     SCANNER_GEOMGROUP,
     TABLE_HEIGHT,
     SceneIndex,
+    link_contacts,
     load_model,
     scan_viewpoints,
     scene_path,
@@ -333,6 +334,9 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
             data.mocap_quat[m] = quat / math.sqrt(quat @ quat)
             # No mj_rnePostConstraint (MujocoEnv's default): nothing here reads cacc or cfrc.
             mujoco.mj_step(model, data, nstep=WRIST_SUBSTEPS)
+        # mj_step leaves xpos/xquat one substep behind qpos; the link poses must match the
+        # object's qpos pose of the same instant.
+        mujoco.mj_kinematics(model, data)
         self._step_count += 1
         object_pose = self._object_pose()
         self._tracked = self.tracker.observe(object_pose)
@@ -401,23 +405,7 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
         return np.concatenate([q[3:], q[:3]])
 
     def _update_contacts(self) -> None:
-        """Per-link contact flags with the object and the deepest link-object overlap (m)."""
-        flags = np.zeros(hand.N_LINKS, dtype=bool)
-        depth = 0.0
-        ncon = self.data.ncon
-        if ncon:
-            contact = self.data.contact
-            geom = contact.geom[:ncon]
-            part = self.index.hand_part
-            is_object = self.index.is_object_geom
-            a, b = part[geom[:, 0]], part[geom[:, 1]]
-            link = np.where(is_object[geom[:, 1]], a, np.where(is_object[geom[:, 0]], b, -1))
-            on = (link >= 0) & (link < hand.N_LINKS)
-            flags[link[on]] = True
-            if on.any():
-                depth = max(0.0, float(-contact.dist[:ncon][on].min()))
-        self._link_contacts = flags
-        self._depth = depth
+        self._link_contacts, self._depth = link_contacts(self.data, self.index)
 
     def _get_obs(self) -> dict[str, np.ndarray]:
         return self._observe(self._object_pose())[0]

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 __all__ = [
     "LINK_NAMES",
@@ -34,6 +35,9 @@ __all__ = [
     "contact_angle",
     "tip_drop",
     "link_spheres",
+    "HINGE_POSITIONS",
+    "HINGE_SIGNS",
+    "hand_state_from_links",
 ]
 
 LINK_NAMES = ("thumb", "first", "middle")  # the contact links, in this order everywhere
@@ -71,3 +75,46 @@ def link_spheres(spheres_per_link: int = 5) -> np.ndarray:
     z = -np.linspace(0.0, FINGER_LENGTH, spheres_per_link)
     one = np.stack([np.zeros_like(z), np.zeros_like(z), z, np.full_like(z, FINGER_RADIUS)], axis=1)
     return np.repeat(one[None], N_LINKS, axis=0)
+
+
+# Hinge positions (m) in the palm frame and the sign of each hinge axis along the palm's x axis
+# (lift_common.xml): a link's frame is palm * translate(HINGE_POSITIONS[k]) * Rx(sign_k q_k).
+HINGE_POSITIONS = np.array(
+    [[0.0, -HINGE_Y, -PALM_HALF_THICKNESS], [0.02, HINGE_Y, -PALM_HALF_THICKNESS],
+     [-0.02, HINGE_Y, -PALM_HALF_THICKNESS]]
+)  # fmt: skip
+HINGE_SIGNS = np.array([1.0, -1.0, -1.0])
+
+
+def hand_state_from_links(link_poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Palm poses ``(..., 7)`` and joint angles ``(..., 3)`` (rad) of the hand whose finger links
+    are at ``link_poses`` ``(..., K, 7)`` (world frame): the inverse of the hand's kinematics.
+
+    The three hinge points lie on the palm, so they fix its frame: x from the middle to the first
+    finger's hinge, y from the thumb's hinge to the fingers', z = x cross y; each joint angle is
+    the link's rotation about its hinge axis relative to that frame.
+    """
+    links = np.asarray(link_poses, dtype=float)
+    if links.shape[-2:] != (N_LINKS, 7):
+        from kopt_gym.errors import InvalidArgumentError
+
+        raise InvalidArgumentError(
+            f"link_poses must have shape (..., {N_LINKS}, 7), got {links.shape}"
+        )
+    p = links[..., 4:]  # (..., K, 3) hinge points
+    x = p[..., 1, :] - p[..., 2, :]
+    y = 0.5 * (p[..., 1, :] + p[..., 2, :]) - p[..., 0, :]
+    x = x / np.linalg.norm(x, axis=-1, keepdims=True)
+    y = y - (y * x).sum(-1, keepdims=True) * x
+    y = y / np.linalg.norm(y, axis=-1, keepdims=True)
+    z = np.cross(x, y)
+    rotation = np.stack([x, y, z], axis=-1)  # (..., 3, 3) columns: palm axes in the world
+    position = p.mean(axis=-2) - np.einsum("...ij,j->...i", rotation, HINGE_POSITIONS.mean(0))
+    quat = Rotation.from_matrix(rotation.reshape(-1, 3, 3)).as_quat(scalar_first=True)
+    palm = np.concatenate([quat.reshape(*rotation.shape[:-2], 4), position], axis=-1)
+    link_rot = Rotation.from_quat(links[..., :4].reshape(-1, 4), scalar_first=True).as_matrix()
+    relative = np.einsum(
+        "...ji,...kjl->...kil", rotation, link_rot.reshape(*links.shape[:-1], 3, 3)
+    )  # (..., K, 3, 3) link rotations in the palm frame: Rx(sign q)
+    angles = np.arctan2(relative[..., 2, 1], relative[..., 1, 1]) * HINGE_SIGNS
+    return palm, angles

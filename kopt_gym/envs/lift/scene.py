@@ -20,6 +20,7 @@ __all__ = [
     "load_model",
     "scan_viewpoints",
     "SceneIndex",
+    "link_contacts",
 ]
 
 LIFT_ASSETS_DIR = ASSETS_DIR / "lift"
@@ -82,3 +83,22 @@ class SceneIndex:
         self.is_object_geom = np.zeros(model.ngeom, dtype=bool)
         self.is_object_geom[self.object_geoms] = True
         self.ctrl_range = model.actuator_ctrlrange[self.finger_actuators].copy()  # (3, 2) rad
+
+
+def link_contacts(data: mujoco.MjData, index: SceneIndex) -> tuple[np.ndarray, float]:
+    """``(K,)`` flags of the finger links touching the object in ``data``'s contacts, and the
+    deepest link-object overlap (m, 0 if none)."""
+    flags = np.zeros(hand.N_LINKS, dtype=bool)
+    ncon = data.ncon
+    if ncon == 0:
+        return flags, 0.0
+    contact = data.contact
+    geom = contact.geom[:ncon]
+    part, is_object = index.hand_part, index.is_object_geom
+    a, b = part[geom[:, 0]], part[geom[:, 1]]
+    link = np.where(is_object[geom[:, 1]], a, np.where(is_object[geom[:, 0]], b, -1))
+    on = (link >= 0) & (link < hand.N_LINKS)
+    if not on.any():
+        return flags, 0.0
+    flags[link[on]] = True
+    return flags, max(0.0, float(-contact.dist[:ncon][on].min()))
