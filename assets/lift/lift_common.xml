@@ -26,12 +26,14 @@
       <geom contype="0" conaffinity="0" group="2" density="0"/>
     </default>
     <!-- Collision bits: table 1, hand 2 (conaffinity 0: the hand touches neither the table nor
-         itself), object 3 (= 1|2): both touch the object. -->
+         itself), object 3 (= 1|2): both touch the object. MuJoCo takes the larger friction of
+         two geoms in contact, so hand and table (0.3, 0.5) are below every object's: the
+         object's own friction (randomised by the env) decides how well it is held. -->
     <default class="table_collision">
       <geom contype="1" conaffinity="1" group="3" friction="0.5 0.005 0.0001"/>
     </default>
     <default class="hand_collision">
-      <geom contype="2" conaffinity="0" group="3" condim="4" friction="1.0 0.01 0.0001"/>
+      <geom contype="2" conaffinity="0" group="3" condim="4" friction="0.3 0.01 0.0001"/>
     </default>
     <!-- solref 5 ms (MuJoCo's default is 20 ms): stiff contacts, so the squeeze sinks a finger
          well under a millimetre into the object. -->
@@ -85,21 +87,21 @@
       <body name="thumb" pos="0 -0.045 -0.008" gravcomp="1">
         <joint name="thumb_joint" class="finger"/>
         <geom name="thumb_collision" class="finger" contype="2" conaffinity="0" group="3"
-              condim="4" friction="1.0 0.01 0.0001"/>
+              condim="4" friction="0.3 0.01 0.0001"/>
         <geom name="thumb_visual" class="visual" type="capsule" fromto="0 0 0 0 0 -0.08"
               size="0.009" material="hand"/>
       </body>
       <body name="first" pos="0.02 0.045 -0.008" gravcomp="1">
         <joint name="first_joint" class="finger" axis="-1 0 0"/>
         <geom name="first_collision" class="finger" contype="2" conaffinity="0" group="3"
-              condim="4" friction="1.0 0.01 0.0001"/>
+              condim="4" friction="0.3 0.01 0.0001"/>
         <geom name="first_visual" class="visual" type="capsule" fromto="0 0 0 0 0 -0.08"
               size="0.009" material="hand"/>
       </body>
       <body name="middle" pos="-0.02 0.045 -0.008" gravcomp="1">
         <joint name="middle_joint" class="finger" axis="-1 0 0"/>
         <geom name="middle_collision" class="finger" contype="2" conaffinity="0" group="3"
-              condim="4" friction="1.0 0.01 0.0001"/>
+              condim="4" friction="0.3 0.01 0.0001"/>
         <geom name="middle_visual" class="visual" type="capsule" fromto="0 0 0 0 0 -0.08"
               size="0.009" material="hand"/>
       </body>
