@@ -1,16 +1,20 @@
-"""On-disk trajectory dataset of pushing episodes (HDF5, format ``kopt_gym.trajectories`` v1).
+"""On-disk trajectory dataset of manipulation episodes (HDF5, format ``kopt_gym.trajectories``).
 
 Poses are ``[qw qx qy qz x y z]`` in the world frame (positions in m). Trajectories are ragged
 (T differs), so per-step arrays are concatenated along time; trajectory ``i`` owns rows
 ``offsets[i]:offsets[i + 1]``. N = total steps, M = number of trajectories.
 
+The manipulator is one finger (push: ``finger_pose`` ``(N, 7)``, format_version 1, as written
+by every kopt_gym before K-link support) or K contact links (lift: ``(N, K, 7)``, one pose per
+link, format_version 2; the dataset's ``n_links`` attribute holds K). A file holds one layout.
+
 =================================  ==========  =======  ==============================
 path                               shape       dtype    meaning
 =================================  ==========  =======  ==============================
-``/steps/finger_pose``             (N, 7)      float64  finger pose, m
+``/steps/finger_pose``             (N, 7)      float64  finger pose, m; or (N, K, 7): K links
 ``/steps/object_pose``             (N, 7)      float64  true object pose, m
 ``/steps/tracked_object_pose``     (N, 7)      float64  visual-tracker object pose, m
-``/steps/contact``                 (N,)        bool     finger-object contact
+``/steps/contact``                 (N,)        bool     any finger/link-object contact
 ``/trajectories/offsets``          (M + 1,)    int64    row offsets; [0] = 0, [M] = N
 ``/trajectories/object_name``      (M,)        str      vlen utf-8 object name
 ``/trajectories/seed``             (M,)        int64    env reset seed
@@ -18,7 +22,8 @@ path                               shape       dtype    meaning
 ``/trajectories/physics/<key>``    (M, ...)    float64  e.g. mass (kg), friction, com (m)
 =================================  ==========  =======  ==============================
 
-Root attributes: ``format`` = "kopt_gym.trajectories", ``format_version`` = 1, ``env_id``,
+Root attributes: ``format`` = "kopt_gym.trajectories", ``format_version`` = 1 (one finger) or 2
+(K links), ``n_links`` = K (version 2 only), ``env_id``,
 ``env_version``, ``env_kwargs`` (JSON), ``dt`` (s), ``created`` (ISO 8601), ``extra`` (JSON).
 
 Every dataset is chunked and resizable with the fletcher32 checksum filter and optional gzip/lzf
@@ -59,7 +64,8 @@ __all__ = [
 ]
 
 FORMAT = "kopt_gym.trajectories"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # the newest; one-finger files are still written as version 1 (see above)
+_ONE_FINGER_VERSION = 1
 POSE_FIELDS = ("finger_pose", "object_pose", "tracked_object_pose")
 STEP_FIELDS = (*POSE_FIELDS, "contact")
 _TRAJ_FIELDS = ("offsets", "object_name", "seed", "terminated")
@@ -81,10 +87,13 @@ def _how_to_create(path: Path) -> str:
 class Trajectory:
     """One episode of T steps. Poses (T, 7) ``[qw qx qy qz x y z]``, world frame, m.
 
+    ``finger_pose`` is ``(T, 7)`` for one finger (push) or ``(T, K, 7)`` for K contact links
+    (e.g. the finger links of a hand); it is stored as given, and :attr:`link_poses` is always
+    ``(T, K, 7)``. ``contact`` is true where any finger or link touches the object.
     ``physics`` maps a name to a float or small float array (mass kg, friction, com m, ...).
     """
 
-    finger_pose: np.ndarray  # (T, 7)
+    finger_pose: np.ndarray  # (T, 7) one finger, or (T, K, 7) K links
     object_pose: np.ndarray  # (T, 7) true
     tracked_object_pose: np.ndarray  # (T, 7) from the simulated visual tracker
     contact: np.ndarray  # (T,) bool
@@ -97,7 +106,14 @@ class Trajectory:
         t = None
         for name in POSE_FIELDS:
             a = np.asarray(getattr(self, name), dtype=np.float64)
-            if a.ndim != 2 or a.shape[-1] != 7 or len(a) == 0:
+            if name == "finger_pose":
+                if a.ndim not in (2, 3) or a.shape[-1] != 7 or len(a) == 0 or 0 in a.shape:
+                    raise InvalidArgumentError(
+                        f"Trajectory.finger_pose has shape {a.shape}; pass a (T, 7) array (one "
+                        "finger) or a (T, K, 7) array (K contact links) with T >= 1 and K >= 1 "
+                        "of [qw qx qy qz x y z] poses"
+                    )
+            elif a.ndim != 2 or a.shape[-1] != 7 or len(a) == 0:
                 raise InvalidArgumentError(
                     f"Trajectory.{name} has shape {a.shape}; pass a (T, 7) array with T >= 1 of "
                     "[qw qx qy qz x y z] poses"
@@ -145,6 +161,16 @@ class Trajectory:
 
     def __len__(self) -> int:
         return len(self.finger_pose)
+
+    @property
+    def n_links(self) -> int:
+        """K, the number of contact links (1 for a ``(T, 7)`` finger)."""
+        return 1 if self.finger_pose.ndim == 2 else self.finger_pose.shape[1]
+
+    @property
+    def link_poses(self) -> np.ndarray:
+        """``(T, K, 7)`` view of ``finger_pose`` (``(T, 1, 7)`` for one finger)."""
+        return self.finger_pose[:, None] if self.finger_pose.ndim == 2 else self.finger_pose
 
 
 @dataclass(frozen=True)
@@ -202,6 +228,7 @@ class TrajectoryWriter:
         self._stack: contextlib.ExitStack | None = None
         self._file: h5py.File | None = None
         self._physics_shapes: dict[str, tuple[int, ...]] | None = None
+        self._finger_shape: tuple[int, ...] | None = None  # (7,) or (K, 7), fixed by the first
         self._m = self._n = 0  # trajectories and steps written so far
 
     def _create(self, group: h5py.Group, name: str, shape: tuple, dtype, chunk: int) -> None:
@@ -218,14 +245,14 @@ class TrajectoryWriter:
     def __enter__(self) -> TrajectoryWriter:
         if self._file is not None:
             raise RuntimeError(f"TrajectoryWriter for {self.path} is already open")
-        self._physics_shapes, self._m, self._n = None, 0, 0
+        self._physics_shapes, self._finger_shape, self._m, self._n = None, None, 0, 0
         with contextlib.ExitStack() as stack:
             tmp = stack.enter_context(atomic_path(self.path, ".h5"))
             f = self._file = stack.enter_context(h5py.File(tmp, "w"))
             md = self.metadata
             f.attrs.update(
                 format=FORMAT,
-                format_version=FORMAT_VERSION,
+                format_version=_ONE_FINGER_VERSION,
                 env_id=md.env_id,
                 env_version=md.env_version,
                 env_kwargs=json.dumps(dict(md.env_kwargs)),
@@ -233,7 +260,7 @@ class TrajectoryWriter:
                 created=md.created,
                 extra=json.dumps(dict(md.extra)),
             )
-            for name in POSE_FIELDS:
+            for name in POSE_FIELDS:  # finger_pose becomes (0, K, 7) at a K-link append
                 self._create(f.require_group("steps"), name, (0, 7), np.float64, self._chunk)
             self._create(f["steps"], "contact", (0,), np.bool_, self._chunk)
             tr = f.create_group("trajectories")
@@ -251,6 +278,7 @@ class TrajectoryWriter:
             raise RuntimeError("TrajectoryWriter is not open; use `with TrajectoryWriter(..) as w`")
         if not isinstance(traj, Trajectory):
             raise InvalidArgumentError(f"append() got {type(traj).__name__}; pass a Trajectory")
+        self._set_finger_layout(traj)
         shapes = {k: np.shape(v) for k, v in traj.physics.items()}
         phys = self._file["trajectories/physics"]
         if self._physics_shapes is None:
@@ -275,6 +303,25 @@ class TrajectoryWriter:
             tr[name].resize(m + 1, axis=0)
             tr[name][m] = value
         self._m, self._n = m + 1, n + t
+
+    def _set_finger_layout(self, traj: Trajectory) -> None:
+        """Fix the file's finger layout at the first trajectory: ``(N, 7)`` (version 1, as
+        before K-link support) or ``(N, K, 7)`` (version 2); later ones must match it."""
+        shape = traj.finger_pose.shape[1:]
+        if self._finger_shape is None:
+            self._finger_shape = shape
+            if len(shape) == 2:
+                steps = self._file["steps"]
+                del steps["finger_pose"]  # empty (0, 7): recreate as (0, K, 7)
+                self._create(steps, "finger_pose", (0, *shape), np.float64, self._chunk)
+                self._file.attrs.update(format_version=FORMAT_VERSION, n_links=shape[0])
+        elif shape != self._finger_shape:
+            have = "(T, 7)" if len(self._finger_shape) == 1 else f"(T, {self._finger_shape[0]}, 7)"
+            got = "(T, 7)" if len(shape) == 1 else f"(T, {shape[0]}, 7)"
+            raise InvalidArgumentError(
+                f"trajectory {self._m} has finger_pose {got} but the file's trajectories have "
+                f"{have}; write trajectories with the same number of links to one file"
+            )
 
     def __exit__(self, exc_type, exc, tb) -> None:
         stack, self._stack, self._file = self._stack, None, None
@@ -351,11 +398,13 @@ class TrajectoryDataset:
         if a.get("format") != FORMAT:
             raise self._bad(f"has format attribute {a.get('format')!r}, not {FORMAT!r}")
         version = a.get("format_version")
-        if np.ndim(version) != 0 or version != FORMAT_VERSION:
+        if np.ndim(version) != 0 or version not in (_ONE_FINGER_VERSION, FORMAT_VERSION):
             raise self._bad(
                 f"has format_version {version} but this kopt_gym reads only "
-                f"format_version {FORMAT_VERSION} (written by kopt_gym {a.get('env_version')!r})"
+                f"format_version {_ONE_FINGER_VERSION} (one finger) and format_version "
+                f"{FORMAT_VERSION} (K links) (written by kopt_gym {a.get('env_version')!r})"
             )
+        self.format_version = int(version)
         try:
             self.metadata = DatasetMetadata(
                 env_id=str(a["env_id"]),
@@ -390,11 +439,16 @@ class TrajectoryDataset:
             or (np.diff(self._offsets) < 1).any()
         ):
             raise self._bad(f"has offsets inconsistent with {n} steps")
-        bad = [
-            f"steps/{s}"
-            for s in STEP_FIELDS
-            if self._steps[s].shape != ((n, 7) if s in POSE_FIELDS else (n,))
-        ] + [
+        if self.format_version == _ONE_FINGER_VERSION:
+            self.n_links, finger_shape = 1, (n, 7)
+        else:
+            k = a.get("n_links")
+            if np.ndim(k) != 0 or not isinstance(k, int | np.integer) or k < 1:
+                raise self._bad(f"has format_version 2 but n_links attribute {k!r}, not an int")
+            self.n_links, finger_shape = int(k), (n, int(k), 7)
+        expected = {s: (n, 7) if s in POSE_FIELDS else (n,) for s in STEP_FIELDS}
+        expected["finger_pose"] = finger_shape
+        bad = [f"steps/{s}" for s in STEP_FIELDS if self._steps[s].shape != expected[s]] + [
             f"trajectories/{s}"
             for s in (*_TRAJ_FIELDS[1:], *(f"physics/{k}" for k in self._phys))
             if self._tr[s].shape[:1] != (m,)
@@ -464,7 +518,8 @@ class TrajectoryDataset:
         return [self[i] for i in indices]
 
     def column(self, name: str) -> np.ndarray:
-        """Concatenated per-step array ``name`` over all trajectories: (N, 7) or (N,)."""
+        """Concatenated per-step array ``name`` over all trajectories: (N, 7), (N,), or
+        ``(N, K, 7)`` for ``finger_pose`` of a K-link file."""
         if name not in STEP_FIELDS:
             raise InvalidArgumentError(f"unknown column {name!r}; use one of {STEP_FIELDS}")
         with self._reading():

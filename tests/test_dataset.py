@@ -246,3 +246,95 @@ def test_metadata_validation():
         DatasetMetadata(env_id="kopt_gym/Push-v0", extra={"x": object()})
     with pytest.raises(InvalidArgumentError, match="dt"):
         DatasetMetadata(env_id="kopt_gym/Push-v0", dt=0.0)
+
+
+def make_link_traj(rng: np.random.Generator, t: int, k: int, seed: int = 0) -> Trajectory:
+    poses = rng.normal(size=(2, t, 7))
+    return Trajectory(
+        finger_pose=rng.normal(size=(t, k, 7)),
+        object_pose=poses[0],
+        tracked_object_pose=poses[1],
+        contact=rng.random(t) < 0.5,
+        object_name="stapler",
+        physics={"mass": 0.3, "friction": 0.8},
+        seed=seed,
+    )
+
+
+def test_one_finger_trajectory_has_one_link_and_a_link_view():
+    traj = make_traj(np.random.default_rng(3), 6)
+    assert traj.n_links == 1 and traj.finger_pose.shape == (6, 7)
+    assert traj.link_poses.shape == (6, 1, 7)
+    assert np.shares_memory(traj.link_poses, traj.finger_pose)  # a view, not a copy
+    np.testing.assert_array_equal(traj.link_poses[:, 0], traj.finger_pose)
+
+
+def test_link_trajectories_round_trip_and_record_k(tmp_path):
+    rng = np.random.default_rng(4)
+    trajs = [make_link_traj(rng, t, 3, seed=i) for i, t in enumerate((5, 1, 9))]
+    assert trajs[0].n_links == 3 and trajs[0].link_poses is trajs[0].finger_pose
+    path = write_trajectories(tmp_path / "lift.h5", trajs, META, chunk_steps=4)
+    with h5py.File(path) as f:
+        assert f.attrs["format_version"] == FORMAT_VERSION == 2 and f.attrs["n_links"] == 3
+    with TrajectoryDataset.open(path) as ds:
+        assert ds.n_links == 3 and ds.format_version == 2
+        for a, b in zip(trajs, ds, strict=True):
+            assert_traj_equal(a, b)
+            assert b.finger_pose.shape == (len(a), 3, 7)
+        assert ds.column("finger_pose").shape == (15, 3, 7)
+
+
+def test_one_finger_files_stay_version_1(tmp_path, trajs):
+    """Push data are written exactly as before K-link support, so older readers read them."""
+    path = write_trajectories(tmp_path / "d.h5", trajs, META)
+    with h5py.File(path) as f:
+        assert f.attrs["format_version"] == 1 and "n_links" not in f.attrs
+        assert f["steps/finger_pose"].shape == (18, 7)
+    with TrajectoryDataset.open(path) as ds:
+        assert ds.n_links == 1 and ds[0].finger_pose.shape == (5, 7)
+
+
+def test_mixed_link_counts_in_one_file_raise(tmp_path):
+    rng = np.random.default_rng(5)
+    for first, second in ((make_traj(rng, 3), make_link_traj(rng, 3, 2)),
+                          (make_link_traj(rng, 3, 3), make_link_traj(rng, 3, 2)),
+                          (make_link_traj(rng, 3, 1), make_traj(rng, 3))):  # fmt: skip
+        with (
+            pytest.raises(InvalidArgumentError, match=r"same number of links") as info,
+            TrajectoryWriter(tmp_path / "m.h5", META) as w,
+        ):
+            w.append(first)
+            w.append(second)
+        assert "trajectory 1" in str(info.value)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bad_n_links_attribute_raises(tmp_path):
+    path = write_trajectories(tmp_path / "l.h5", [make_link_traj(np.random.default_rng(6), 4, 3)],
+                              META)  # fmt: skip
+    with h5py.File(path, "r+") as f:
+        f.attrs["n_links"] = 2
+    with pytest.raises(DatasetError, match="shapes disagree"):
+        TrajectoryDataset.open(path)
+    with h5py.File(path, "r+") as f:
+        del f.attrs["n_links"]
+    with pytest.raises(DatasetError, match="n_links"):
+        TrajectoryDataset.open(path)
+
+
+@pytest.mark.parametrize(
+    "finger, match",
+    [
+        (np.zeros((4, 3, 6)), r"\(T, K, 7\)"),
+        (np.zeros((4, 0, 7)), "K >= 1"),
+        (np.zeros((4, 2, 3, 7)), r"\(T, 7\) array \(one finger\)"),
+        (np.zeros(7), r"has shape \(7,\)"),
+        (np.zeros((3, 2, 7)), "steps"),
+    ],
+)
+def test_link_pose_validation(finger, match):
+    ok = dict(object_pose=np.zeros((4, 7)), tracked_object_pose=np.zeros((4, 7)),
+              contact=np.zeros(4, bool), object_name="box")  # fmt: skip
+    assert Trajectory(finger_pose=np.zeros((4, 2, 7)), **ok).n_links == 2
+    with pytest.raises(InvalidArgumentError, match=match):
+        Trajectory(finger_pose=finger, **ok)
