@@ -363,7 +363,7 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
     def scan_object(self, rng: np.random.Generator | int | None = None) -> DepthScan:
         """Scan the object now from the four pre-grasp viewpoints
         (:func:`~kopt_gym.envs.lift.scene.scan_viewpoints`); points with depth noise on the
-        object only (segmented by body), in its body frame (m), 3 mm voxels."""
+        object only (segmented by body), in its body frame (m), 5 mm voxels (as the handover scan)."""
         pose = self._object_pose()
         views = scan_viewpoints(pose, yaw_of(pose[:4]))
         mujoco.mj_kinematics(self.model, self.data)
@@ -372,7 +372,7 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
             views,
             bodies=[self.index.object_body],
             frame_pose=pose,
-            voxel=0.003,
+            voxel=0.005,
             rng=rng,
         )
 
