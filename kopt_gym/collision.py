@@ -12,6 +12,11 @@ centres are moved into the object's body frame (``S`` is small), and squared dis
 ``(P, K, S, 3)`` temporary. In float64 this loses nothing that matters: for a 1 km ground sphere
 the distance error is about 1e-13 m.
 
+A manipulator of K contact links (e.g. a hand's finger links) is described by
+:class:`LinkSpheres`: S spheres fixed in each link's frame, ``(K, S, 4)`` ``[x y z r]``, padded
+with ``r = 0`` spheres that never collide; :meth:`CollisionChecker.check_links` moves them to
+the world with the links' poses and checks them like fingers.
+
 Surface points come from :meth:`SurfacePoints.from_body` (a randomly perturbed regular grid on
 the collision geoms of a MuJoCo body, the paper's choice) or from a point cloud
 (:meth:`SurfacePoints.from_point_cloud`). Distances are measured to the points, not to the true
@@ -32,6 +37,7 @@ from kopt_gym.errors import InvalidArgumentError
 
 __all__ = [
     "SurfacePoints",
+    "LinkSpheres",
     "CollisionChecker",
     "CollisionResult",
     "sphere_point_distances",
@@ -582,6 +588,90 @@ def ground_sphere_centres(
     return centres[:, None, :]
 
 
+@dataclass(frozen=True, eq=False)
+class LinkSpheres:
+    """Collision spheres of K contact links, fixed in each link's frame.
+
+    Attributes:
+        spheres: ``(K, S, 4)`` ``[x y z r]``: centre in the link's frame and radius, m. Links with
+            fewer spheres are padded with ``r = 0`` rows, which are dropped (never collide, never
+            count as contact). Every link needs at least one sphere with ``r > 0``.
+
+    The ``M`` real spheres are kept link-major: :attr:`radii` ``(M,)``, :attr:`link_of_sphere`
+    ``(M,)``, :attr:`offsets` ``(M, 3)``.
+    """
+
+    spheres: np.ndarray
+
+    def __post_init__(self) -> None:
+        arr = _float_array(self.spheres, "spheres").copy()
+        if arr.ndim != 3 or arr.shape[2] != 4 or 0 in arr.shape[:2]:
+            raise InvalidArgumentError(
+                f"spheres must have shape (K, S, 4) [x y z r] (S spheres in each of K link "
+                f"frames, m; pad with r = 0), got {arr.shape}"
+            )
+        _check_finite(arr, "spheres")
+        if np.any(arr[..., 3] < 0.0):
+            raise InvalidArgumentError("sphere radii (spheres[..., 3]) must be >= 0 (m)")
+        empty = np.flatnonzero(~np.any(arr[..., 3] > 0.0, axis=1))
+        if empty.size:
+            raise InvalidArgumentError(
+                f"links {empty.tolist()} have no sphere with r > 0; give every link at least "
+                "one collision sphere (r = 0 rows are padding)"
+            )
+        arr.flags.writeable = False
+        object.__setattr__(self, "spheres", arr)
+        real = arr[..., 3] > 0.0  # (K, S)
+        link, _ = np.nonzero(real)  # link-major order
+        for name, value in (
+            ("link_of_sphere", link),
+            ("offsets", arr[real][:, :3].copy()),
+            ("radii", arr[real][:, 3].copy()),
+        ):
+            value.flags.writeable = False
+            object.__setattr__(self, name, value)
+        object.__setattr__(self, "_at_origin", not np.any(self.offsets))
+        object.__setattr__(self, "_starts", np.flatnonzero(np.diff(link, prepend=-1)))
+
+    @classmethod
+    def single(cls, radius: float, n_links: int = 1) -> LinkSpheres:
+        """One sphere of ``radius`` (m) at the origin of each of ``n_links`` links (the push
+        finger is ``LinkSpheres.single(FINGER_RADIUS)``)."""
+        return cls(np.tile([0.0, 0.0, 0.0, _non_negative(radius, "radius")], (n_links, 1, 1)))
+
+    @property
+    def n_links(self) -> int:
+        """K."""
+        return self.spheres.shape[0]
+
+    @property
+    def n_spheres(self) -> int:
+        """M, the number of real (``r > 0``) spheres over all links."""
+        return len(self.radii)
+
+    def centres(self, link_poses: np.ndarray) -> np.ndarray:
+        """World sphere centres ``(..., M, 3)`` of link poses ``(..., K, 7)`` (world, m)."""
+        poses = _float_array(link_poses, "link_poses")
+        if poses.ndim < 2 or poses.shape[-2:] != (self.n_links, 7):
+            raise InvalidArgumentError(
+                f"link_poses must have shape (..., {self.n_links}, 7) (one [qw qx qy qz x y z] "
+                f"pose per link), got {poses.shape}"
+            )
+        pos = poses[..., self.link_of_sphere, 4:]  # (..., M, 3)
+        if self._at_origin:  # spheres at the link origins: no rotation needed (and exact)
+            return pos
+        rot = geometry.quat_to_matrix(poses[..., self.link_of_sphere, :4])  # (..., M, 3, 3)
+        return pos + np.einsum("...ij,...j->...i", rot, self.offsets)
+
+    def per_link(self, values: np.ndarray) -> np.ndarray:
+        """Any over each link's spheres: bool ``(..., M)`` -> ``(..., K)``."""
+        return np.logical_or.reduceat(np.asarray(values, dtype=bool), self._starts, axis=-1)
+
+    def to_array(self) -> np.ndarray:
+        """The ``(K, S, 4)`` array (for checkpoints)."""
+        return np.array(self.spheres)
+
+
 class CollisionResult(NamedTuple):
     """Output of :meth:`CollisionChecker.check` (depths in m; leading ``P`` dropped for one pose).
 
@@ -645,7 +735,7 @@ class CollisionChecker:
         self._points = surface.points
         self._sq_points = np.einsum("ki,ki->k", surface.points, surface.points)  # (K,)
 
-    def _fingers(self, finger_positions, n_poses: int) -> tuple[np.ndarray, bool]:
+    def _fingers(self, finger_positions, n_poses: int, radius=None) -> tuple[np.ndarray, bool]:
         arr = _float_array(finger_positions, "finger_positions")
         batched = arr.ndim == 3
         if arr.ndim == 1:
@@ -663,14 +753,17 @@ class CollisionChecker:
                 "pass one finger set per pose or (N, 3) shared by all"
             )
         _check_finite(arr, "finger_positions")
-        if self.finger_radius.ndim == 1 and len(self.finger_radius) != arr.shape[1]:
+        radius = self.finger_radius if radius is None else radius
+        if radius.ndim == 1 and len(radius) != arr.shape[1]:
             raise InvalidArgumentError(
-                f"finger_radius has {len(self.finger_radius)} radii but finger_positions has "
+                f"finger_radius has {len(radius)} radii but finger_positions has "
                 f"{arr.shape[1]} fingers; pass one radius per finger"
             )
         return arr, batched
 
-    def check(self, object_poses: np.ndarray, finger_positions: np.ndarray) -> CollisionResult:
+    def check(
+        self, object_poses: np.ndarray, finger_positions: np.ndarray, finger_radius=None
+    ) -> CollisionResult:
         """Check object poses against finger spheres and the ground.
 
         Args:
@@ -678,13 +771,50 @@ class CollisionChecker:
             finger_positions: finger sphere centres in the world, m: ``(P, N, 3)`` per pose,
                 ``(N, 3)`` shared by all poses, or ``(3,)`` for one shared finger. A batch axis
                 of 1 on either input broadcasts against the other.
+            finger_radius: ``(N,)`` radii (m) of these spheres instead of the checker's, e.g.
+                the spheres of :class:`LinkSpheres`; None: the checker's ``finger_radius``.
 
         Returns:
             :class:`CollisionResult`; if both inputs are unbatched (``(7,)`` and ``(N, 3)`` or
             ``(3,)``), the leading ``P`` axis is dropped.
         """
         poses, single = _poses(object_poses)
-        fingers, batched = self._fingers(finger_positions, len(poses))
+        if finger_radius is None:
+            radius = self.finger_radius
+        else:
+            radius = _float_array(finger_radius, "finger_radius")
+            if radius.ndim != 1 or not np.all(np.isfinite(radius)) or np.any(radius < 0.0):
+                raise InvalidArgumentError(
+                    f"finger_radius must be an (N,) array of finite radii >= 0 (m), got "
+                    f"{finger_radius!r}"
+                )
+        fingers, batched = self._fingers(finger_positions, len(poses), radius)
+        result = self._check(poses, fingers, radius)
+        if single and not batched:
+            return CollisionResult(*(field[0] for field in result))
+        return result
+
+    def check_links(
+        self, object_poses: np.ndarray, link_poses: np.ndarray, links: LinkSpheres
+    ) -> CollisionResult:
+        """Check object poses against every sphere of K links (radii from ``links``).
+
+        Args:
+            object_poses: ``(P, 7)`` or ``(7,)`` world poses of the object.
+            link_poses: ``(P, K, 7)`` or ``(K, 7)`` world poses of the links (K =
+                ``links.n_links``; a batch axis of 1 broadcasts).
+            links: the links' spheres.
+
+        Returns:
+            :class:`CollisionResult` with one "finger" per real sphere (``M``, link-major, see
+            :class:`LinkSpheres`); ``links.per_link(result.finger_contact)`` is per link.
+        """
+        if not isinstance(links, LinkSpheres):
+            raise InvalidArgumentError(f"links must be a LinkSpheres, got {type(links).__name__}")
+        return self.check(object_poses, links.centres(link_poses), links.radii)
+
+    def _check(self, poses: np.ndarray, fingers: np.ndarray, finger_radius) -> CollisionResult:
+        """:meth:`check` on validated ``(P, 7)`` poses and ``(P | 1, N, 3)`` sphere centres."""
         n_poses = max(len(poses), len(fingers))
         poses = np.broadcast_to(poses, (n_poses, 7))
         fingers = np.broadcast_to(fingers, (n_poses, *fingers.shape[1:]))
@@ -696,7 +826,7 @@ class CollisionChecker:
         centres = np.concatenate([fingers, ground], axis=1)  # (P, N + 1, 3)
         dist = _sq_distances_body(rot, trans, self._points, self._sq_points, centres)
         dist = np.sqrt(dist, out=dist)  # (P, N + 1, K)
-        radii = np.broadcast_to(self.finger_radius, (n_fingers,))
+        radii = np.broadcast_to(finger_radius, (n_fingers,))
         f_dist = dist[:, :n_fingers]  # (P, N, K)
         finger_depth = np.maximum(radii[:, None] - f_dist, 0.0)
         ground_depth = np.maximum(self.ground_radius - dist[:, n_fingers], 0.0)  # (P, K)
@@ -710,6 +840,4 @@ class CollisionChecker:
             finger_contact=min_dist < radii + self.contact_margin,
             finger_clearance=min_dist - radii,
         )
-        if single and not batched:
-            return CollisionResult(*(field[0] for field in result))
         return result

@@ -1,4 +1,9 @@
-"""The interface every object-motion predictor implements (KDE, physics, MLP)."""
+"""The interface every object-motion predictor implements (KDE, physics, references).
+
+The manipulator is one finger (push: poses ``(.., 7)``) or K contact links (lift: ``(.., K, 7)``,
+e.g. a hand's finger links). :func:`as_link_poses` validates either layout and normalises it to
+``(.., K, 7)`` once, so predictors need not each handle both.
+"""
 
 from __future__ import annotations
 
@@ -13,18 +18,21 @@ import numpy as np
 from kopt_gym.dataset import Trajectory, TrajectoryDataset
 from kopt_gym.errors import InvalidArgumentError, NotFittedError
 
-__all__ = ["MotionPredictor", "as_trajectories", "check_rollout_inputs"]
+__all__ = ["MotionPredictor", "as_link_poses", "as_trajectories", "check_rollout_inputs"]
 
 P = TypeVar("P", bound="MotionPredictor")
 
 
 class MotionPredictor(abc.ABC):
-    """Predicts an object's trajectory from its start and the finger's trajectory.
+    """Predicts an object's trajectory from its start and the manipulator's trajectory.
 
-    Poses are ``(7,) [qw qx qy qz x y z]`` in the world frame (m). Frames are 1/30 s apart.
+    Poses are ``(7,) [qw qx qy qz x y z]`` in the world frame (m). Frames are 1/30 s apart. The
+    manipulator is one finger (``(7,)`` per frame) or K contact links (``(K, 7)`` per frame);
+    :attr:`n_links` is the K a fitted model expects (set by :meth:`fit`, 1 for push).
     """
 
     name: str = "predictor"
+    n_links: int = 1
 
     @abc.abstractmethod
     def fit(self: P, trajectories: TrajectoryDataset | Sequence[Trajectory]) -> P:
@@ -36,12 +44,15 @@ class MotionPredictor(abc.ABC):
 
         Args:
             object_start: ``(2, 7)`` object poses at frames 0 and 1 (previous and current).
-            finger_start: ``(2, 7)`` finger poses at frames 0 and 1.
+            finger_start: ``(2, 7)`` finger poses (or ``(2, K, 7)`` link poses) at frames 0, 1.
+
+        Implementations validate both with :meth:`_check_start`.
         """
 
     @abc.abstractmethod
     def predict(self, finger_next: np.ndarray) -> np.ndarray:
-        """Object pose ``(7,)`` at the next frame, given the finger pose ``(7,)`` there.
+        """Object pose ``(7,)`` at the next frame, given the finger pose ``(7,)`` (or the
+        ``(K, 7)`` link poses) there; implementations validate it with :meth:`_check_next`.
 
         The prediction becomes the current pose for the following call (no feedback from a
         tracker: the paper's open-loop prediction).
@@ -52,19 +63,47 @@ class MotionPredictor(abc.ABC):
 
         Args:
             object_start: ``(2, 7)`` object poses at frames 0 and 1 (previous and current).
-            finger_poses: ``(T, 7)`` finger poses at frames 0..T-1 (the planned finger motion).
+            finger_poses: ``(T, 7)`` finger poses (or ``(T, K, 7)`` link poses) at frames
+                0..T-1 (the planned manipulator motion), K = :attr:`n_links`.
 
         Returns:
             ``(T, 7)`` predicted object poses; rows 0 and 1 are ``object_start``.
         """
         self._require_fitted()
-        start, finger = check_rollout_inputs(object_start, finger_poses)
+        start, finger = check_rollout_inputs(object_start, finger_poses, self.n_links)
+        # reset/predict get the layout the caller used: (7,) rows for (T, 7), (K, 7) otherwise
         self.reset(start, finger[:2])
         out = np.empty((len(finger), 7))
         out[:2] = start
         for t in range(2, len(finger)):
             out[t] = self.predict(finger[t])
         return out
+
+    def _check_start(self, object_start, finger_start, min_history: int = 2):
+        """Validated :meth:`reset` arguments: ``(H, 7)`` object poses (``H >= min_history``;
+        exactly 2 if ``min_history`` is None) and ``(2, K, 7)`` link poses, K = :attr:`n_links`.
+        """
+        start = np.asarray(object_start, dtype=float)
+        exact = min_history is None
+        if (
+            start.ndim != 2
+            or start.shape[1] != 7
+            or len(start) < (min_history or 2)
+            or (exact and len(start) != 2)
+        ):
+            want = "(2, 7)" if exact else f"(H, 7) with H >= {min_history}"
+            raise InvalidArgumentError(
+                f"object_start must be {want} object poses [qw qx qy qz x y z] (previous and "
+                f"current frame last), got shape {start.shape}"
+            )
+        if not np.isfinite(start).all():
+            raise InvalidArgumentError("object_start must be finite")
+        links = as_link_poses(finger_start, "finger_start", frames=2, n_links=self.n_links)
+        return start, links
+
+    def _check_next(self, finger_next) -> np.ndarray:
+        """Validated :meth:`predict` argument as ``(K, 7)`` link poses, K = :attr:`n_links`."""
+        return as_link_poses(finger_next, "finger_next", frames=None, n_links=self.n_links)
 
     @property
     @abc.abstractmethod
@@ -89,7 +128,8 @@ class MotionPredictor(abc.ABC):
 
 
 def as_trajectories(data: TrajectoryDataset | Sequence[Trajectory]) -> list[Trajectory]:
-    """A list of trajectories from a dataset or a sequence; empty input is an error."""
+    """A list of trajectories from a dataset or a sequence; empty input is an error, and so
+    are trajectories with different numbers of links (K)."""
     trajectories = list(data)
     if not trajectories:
         raise InvalidArgumentError("cannot fit on an empty dataset: collect pushes first")
@@ -100,21 +140,85 @@ def as_trajectories(data: TrajectoryDataset | Sequence[Trajectory]) -> list[Traj
             raise InvalidArgumentError(
                 f"trajectory (seed {traj.seed}) has {len(traj)} frames; at least 3 are needed"
             )
+    links = sorted({traj.n_links for traj in trajectories})
+    if len(links) > 1:
+        raise InvalidArgumentError(
+            f"the trajectories have different numbers of contact links {links}; fit a "
+            "predictor on trajectories of one manipulator (one K)"
+        )
     return trajectories
 
 
-def check_rollout_inputs(object_start, finger_poses) -> tuple[np.ndarray, np.ndarray]:
-    """Validate and convert :meth:`MotionPredictor.rollout` arguments."""
+def _expected_shape(frames: int | str | None, n_links: int | None) -> str:
+    lead = "" if frames is None else f"{frames}, "
+    one = "(7,)" if frames is None else f"({frames}, 7)"
+    if n_links is None:
+        return f"{one} (one finger) or ({lead}K, 7) (K contact links)"
+    if n_links == 1:
+        return f"{one} or ({lead}1, 7) (the model was fitted with one finger)"
+    return f"({lead}{n_links}, 7) (the model was fitted with K = {n_links} contact links)"
+
+
+def as_link_poses(
+    poses, name: str, frames: int | str | None = None, n_links: int | None = None
+) -> np.ndarray:
+    """Finger or link poses as a ``(.., K, 7)`` float array, validated.
+
+    Args:
+        poses: ``(7,)`` / ``(K, 7)`` for one frame (``frames=None``), ``(F, 7)`` / ``(F, K, 7)``
+            for ``frames`` frames (an int F; ``"T"``: any number >= 2); ``[qw qx qy qz x y z]``,
+            world frame, m.
+        name: the argument's name, for the error message.
+        frames: see ``poses``.
+        n_links: the K required (e.g. the K a model was fitted with), or None for any K >= 1.
+
+    Returns:
+        ``(K, 7)`` or ``(F, K, 7)``: a view with a length-1 link axis for one-finger input.
+
+    Raises:
+        InvalidArgumentError: naming the expected shape, if the shape, K or values are wrong.
+    """
+    arr = np.asarray(poses, dtype=float)
+    lead = 0 if frames is None else 1
+    n_frames_ok = (
+        frames is None
+        or (frames == "T" and arr.ndim > 0 and len(arr) >= 2)
+        or (isinstance(frames, int) and arr.ndim > 0 and len(arr) == frames)
+    )
+    if arr.ndim == 1 + lead:
+        arr = arr[..., None, :]
+    k = arr.shape[-2] if arr.ndim == 2 + lead else None
+    if (
+        arr.ndim != 2 + lead
+        or arr.shape[-1] != 7
+        or not n_frames_ok
+        or k == 0
+        or (n_links is not None and k != n_links)
+    ):
+        frames_text = "T" if frames == "T" else frames
+        want = _expected_shape(frames_text, n_links)
+        more = " with T >= 2" if frames == "T" else ""
+        raise InvalidArgumentError(
+            f"{name} must be {want}{more} [qw qx qy qz x y z] poses, got shape {np.shape(poses)}"
+        )
+    if not np.isfinite(arr).all():
+        raise InvalidArgumentError(f"{name} must be finite (it contains NaN or inf)")
+    return arr
+
+
+def check_rollout_inputs(
+    object_start, finger_poses, n_links: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Validate and convert :meth:`MotionPredictor.rollout` arguments: ``(2, 7)`` object poses
+    and ``(T, 7)`` or ``(T, K, 7)`` finger/link poses (returned in the layout given), K =
+    ``n_links`` if given."""
     start = np.asarray(object_start, dtype=float)
     finger = np.asarray(finger_poses, dtype=float)
     if start.shape != (2, 7):
         raise InvalidArgumentError(
             f"object_start must be (2, 7) poses at frames 0 and 1, got shape {start.shape}"
         )
-    if finger.ndim != 2 or finger.shape[1] != 7 or finger.shape[0] < 2:
-        raise InvalidArgumentError(
-            f"finger_poses must be (T, 7) with T >= 2, got shape {finger.shape}"
-        )
-    if not (np.isfinite(start).all() and np.isfinite(finger).all()):
+    if not np.isfinite(start).all():
         raise InvalidArgumentError("object_start and finger_poses must be finite")
+    as_link_poses(finger, "finger_poses", frames="T", n_links=n_links)
     return start, finger

@@ -44,9 +44,10 @@ def save_checkpoint(
 
 
 def load_checkpoint(
-    path: str | os.PathLike, kind: str, version: int
+    path: str | os.PathLike, kind: str, version: int | tuple[int, ...]
 ) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """Read a checkpoint written by :func:`save_checkpoint`: ``(config, arrays)``."""
+    """Read a checkpoint written by :func:`save_checkpoint`: ``(config, arrays)``; ``version``
+    is the one version read, or a tuple of the versions read."""
     path = Path(path)
     fix = f"re-create it by fitting the {kind} predictor and calling save()"
     if not path.is_file():
@@ -65,7 +66,9 @@ def load_checkpoint(
     return header["config"], arrays
 
 
-def check_header(path: Path, header: Any, fmt: str, kind: str, version: int, fix: str) -> None:
+def check_header(
+    path: Path, header: Any, fmt: str, kind: str, version: int | tuple[int, ...], fix: str
+) -> None:
     """Raise :class:`CheckpointError` unless ``header`` has this format, kind and version."""
     if not isinstance(header, dict) or header.get("format") != fmt:
         raise CheckpointError(f"{path} is not a kopt-gym checkpoint ({fmt}); {fix}")
@@ -74,8 +77,10 @@ def check_header(path: Path, header: Any, fmt: str, kind: str, version: int, fix
             f"{path} holds a {header.get('kind')!r} model, not {kind!r}; load it with that "
             "predictor's load()"
         )
-    if header.get("version") != version:
+    versions = version if isinstance(version, tuple) else (version,)
+    if header.get("version") not in versions:
+        readable = " or ".join(map(str, versions))
         raise CheckpointError(
             f"{path} has {kind} checkpoint version {header.get('version')}, this code reads "
-            f"version {version}; {fix}"
+            f"version {readable}; {fix}"
         )

@@ -20,16 +20,24 @@ block              dims   meaning
                           flat table)
 ``height``         1      O_t z above the table top, m (``T^{G_t,O_t}``'s translation)
 ``finger``         3      finger centre in the object frame, m (``T^{O_t,F_t}``: the paper's
-                          ``T^{F_t,O_t}``, inverted)
+                          ``T^{F_t,O_t}``, inverted); K links: ``finger_0`` .. ``finger_{K-1}``,
+                          each link's origin (eq. 4's N finger-object transforms)
 ``motion``         7 | 6  previous change, ``T^{O_{t-k},O_t}`` per frame (``k`` =
                           ``velocity_window``; the paper's ``k = 1``): ``"quaternion"`` (7-D,
                           qw >= 0) or ``"rotvec"`` (6-D rotation vector and translation)
 ``finger_motion``  3      the finger's planned displacement ``F_t -> F_{t+1}`` in the object
-                          frame, m
+                          frame, m; K links: ``finger_motion_0`` .. (eq. 4's N finger motions)
 ``output``         7 | 6  the next change ``T^{O_t,O_{t+1}}``, in the ``motion`` parametrisation
 =================  =====  =====================================================================
 
 Free model: orientation, height, motion. Collision model: all blocks.
+
+K contact links (eq. 4 with N = K fingers, e.g. the links of a hand holding an object): the
+finger and finger-motion blocks repeat per link, each with its own bandwidth scale. A link enters
+by its origin's position only, not its orientation: the model switch and the optimiser see a
+link's spheres (:class:`kopt_gym.collision.LinkSpheres`), but 4 more dimensions per link would
+leave a KDE on 11 trajectories (the paper's lift) with too few samples per kernel. For K = 1
+every feature, block name and number is the push predictor's.
 
 Why a window ``k > 1``: a tracked frame-to-frame change is mostly tracker jitter (about 1 mm
 per frame at the default tracker, as large as the true motion of a pushed object), so with
@@ -60,6 +68,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -69,12 +78,12 @@ from scipy.spatial import cKDTree
 from scipy.special import logsumexp
 
 from kopt_gym import geometry
-from kopt_gym.collision import CollisionChecker
+from kopt_gym.collision import CollisionChecker, LinkSpheres
 from kopt_gym.dataset import Trajectory, TrajectoryDataset
 from kopt_gym.envs.push import TABLE_HEIGHT, make_push_checker
-from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.errors import CheckpointError, InvalidArgumentError
 from kopt_gym.io import to_jsonable
-from predictors.base import MotionPredictor, as_trajectories, check_rollout_inputs
+from predictors.base import MotionPredictor, as_trajectories
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 from predictors.pso import PSOConfig, minimize
 
@@ -86,14 +95,15 @@ __all__ = [
     "MotionFeatures",
 ]
 
-_VERSION = 2
-BLOCKS = ("orientation", "height", "finger", "motion", "finger_motion", "output")
+_VERSION = 3  # 3: K links (n_links, link_spheres); version 2 (push, K = 1) still loads
+_READABLE_VERSIONS = (2, 3)
+BLOCKS = ("orientation", "height", "finger", "motion", "finger_motion", "output")  # K = 1
 _FREE_INPUT = ("orientation", "height", "motion")
 _MAX_SELECTION_EVALS = 24  # rollout evaluations at most in one bandwidth selection
 _SELECTION_LEAD = 5  # held-out rollouts start this many frames before the first contact
 _MAX_WINDOW = 8  # frames of history a selection segment starts with (the longest window)
 _MIN_GAIN = 0.02  # a block scale is changed only if the held-out error falls by 2 % or more
-_COLLISION_INPUT = ("orientation", "height", "finger", "motion", "finger_motion")
+_LINK_BLOCK = re.compile(r"finger(_motion)?_\d+")  # per-link blocks of K > 1 links
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,10 +213,11 @@ class KDEConfig:
         if any(s <= 1.0 for s in self.block_steps):
             raise InvalidArgumentError("block_steps must be factors > 1")
         for block, scale in self.block_scales or ():
-            if block not in BLOCKS or not scale > 0:
+            if not (block in BLOCKS or _LINK_BLOCK.fullmatch(str(block))) or not scale > 0:
                 raise InvalidArgumentError(
-                    f"block_scales entries must be (block, scale > 0) with block in {BLOCKS}, "
-                    f"got {(block, scale)!r}"
+                    f"block_scales entries must be (block, scale > 0) with block in {BLOCKS} "
+                    f"(K = 1) or a per-link block finger_<i> / finger_motion_<i>, got "
+                    f"{(block, scale)!r}"
                 )
         if self.bandwidth == "fixed" and self.bandwidth_scale is None:
             raise InvalidArgumentError('bandwidth="fixed" needs bandwidth_scale')
@@ -270,17 +281,31 @@ class MotionFeatures:
 
     Args:
         config: the orientation, frame, change parametrisation and velocity window.
+        window: the velocity window (default ``config.velocity_window``).
+        n_links: K, the number of contact links (1: the push finger).
+        table_height: z of the table top (world, m) for the height block.
     """
 
-    def __init__(self, config: KDEConfig, window: int | None = None) -> None:
+    def __init__(self, config: KDEConfig, window: int | None = None, n_links: int = 1,
+                 table_height: float = TABLE_HEIGHT) -> None:  # fmt: skip
         self.orientation = config.orientation
         self.frame = config.frame
         self.change = config.change
         self.window = config.velocity_window if window is None else int(window)
+        self.n_links = int(n_links)
+        self.table_height = float(table_height)
         n_orient = 4 if self.orientation == "quaternion" else 3
         n_change = 7 if self.change == "quaternion" else 6
-        self.sizes = {"orientation": n_orient, "height": 1, "finger": 3, "motion": n_change,
-                      "finger_motion": 3, "output": n_change}  # fmt: skip
+        if self.n_links == 1:
+            fingers, motions = ("finger",), ("finger_motion",)
+        else:
+            fingers = tuple(f"finger_{i}" for i in range(self.n_links))
+            motions = tuple(f"finger_motion_{i}" for i in range(self.n_links))
+        self.free_input = ("orientation", "height", "motion")
+        self.collision_input = ("orientation", "height", *fingers, "motion", *motions)
+        self.blocks = ("orientation", "height", *fingers, "motion", *motions, "output")
+        self.sizes = {"orientation": n_orient, "height": 1, "motion": n_change,
+                      "output": n_change, **dict.fromkeys(fingers + motions, 3)}  # fmt: skip
 
     def block_of_dims(self, blocks: Sequence[str]) -> list[str]:
         """The block name of every dimension of a concatenation of ``blocks``."""
@@ -363,21 +388,29 @@ class MotionFeatures:
 
         Args:
             earlier, cur: ``(N, 7)`` object poses ``k`` frames back and now (world).
-            finger, finger_next: ``(N, 3)`` finger centres now and at the next frame (world).
+            finger, finger_next: ``(N, K, 3)`` link origins (or ``(N, 3)`` finger centres) now
+                and at the next frame (world).
         """
         rot, frame = self._frame(cur)
         orientation = self._orientation(cur[:, :4], rot)
-        height = (cur[:, 6] - TABLE_HEIGHT)[:, None]
+        height = (cur[:, 6] - self.table_height)[:, None]
         motion = self.motion(earlier, cur, frame)
-        finger_in_object = np.einsum("nji,nj->ni", frame, finger - cur[:, 4:])
-        finger_motion = np.einsum("nji,nj->ni", frame, finger_next - finger)
+        n, k = len(cur), self.n_links
+        # all links at once as N K rows (for K = 1 exactly the one-finger computation)
+        frames = np.repeat(frame, k, axis=0)  # (N K, 3, 3)
+        finger = np.reshape(finger, (n * k, 3))
+        finger_next = np.reshape(finger_next, (n * k, 3))
+        origin = np.repeat(cur[:, 4:], k, axis=0)
+        finger_in_object = np.einsum("nji,nj->ni", frames, finger - origin).reshape(n, 3 * k)
+        finger_motion = np.einsum("nji,nj->ni", frames, finger_next - finger).reshape(n, 3 * k)
         free = np.concatenate([orientation, height, motion], axis=1)
         collision = np.concatenate([orientation, height, finger_in_object, motion,
                                     finger_motion], axis=1)  # fmt: skip
         return free, collision
 
     def track(self, poses: np.ndarray, finger: np.ndarray):
-        """Inputs and outputs of every frame ``t = 1 .. T-2`` of a track.
+        """Inputs and outputs of every frame ``t = 1 .. T-2`` of a track; ``finger`` ``(T, K,
+        3)`` link origins or ``(T, 3)`` finger centres (world).
 
         The change before frame 0 is taken as zero (a push starts with the object at rest), so
         frame ``t < k`` averages over ``[0, t]`` as if the object had rested before.
@@ -528,13 +561,24 @@ class KDEPredictor(MotionPredictor):
         config: :class:`KDEConfig` (``KDEConfig.paper()`` for the paper's settings).
         optimizer: a kinematic optimiser (``predictors.kinematic.KinematicOptimizer``) applied
             after every predicted step (the paper's "optimisation post prediction"), or None.
-        checker: collision checker that switches the models (default: the push scene's).
+        checker: collision checker that switches the models (default: the push scene's); its
+            table height is the height block's zero.
+        links: the contact links' spheres ``(K, S, 4)`` for K links (a hand), or None: one
+            sphere of the checker's finger radius at each link's origin (the push finger).
+        clean_config: settings of the optimiser that cleans training tracks for
+            ``labels="cleaned"`` (default: ``KinematicConfig()``, and for K > 1 links the same
+            with ``height_term=False``, as the paper for multi-finger contact).
+
+    K, the number of links, is fixed by :meth:`fit` (:attr:`n_links`); :meth:`reset`,
+    :meth:`predict` and :meth:`rollout` then take ``(.., K, 7)`` link poses, or ``(.., 7)`` for
+    K = 1.
     """
 
     name = "kde"
 
     def __init__(self, object_name: str, config: KDEConfig | None = None, optimizer=None,
-                 checker: CollisionChecker | None = None) -> None:  # fmt: skip
+                 checker: CollisionChecker | None = None, links: LinkSpheres | None = None,
+                 clean_config=None) -> None:  # fmt: skip
         self.object_name = object_name
         self.config = config or KDEConfig()
         if not isinstance(self.config, KDEConfig):
@@ -545,8 +589,16 @@ class KDEPredictor(MotionPredictor):
             object_name, spacing=self.config.surface_spacing, seed=self.config.seed,
             contact_margin=self.config.contact_margin,
         )  # fmt: skip
+        if links is not None and not isinstance(links, LinkSpheres):
+            raise InvalidArgumentError(
+                f"links must be a kopt_gym.collision.LinkSpheres or None, got "
+                f"{type(links).__name__}"
+            )
+        self.links = links
+        self.clean_config = clean_config
         self.optimizer = optimizer
-        self.features = MotionFeatures(self.config)
+        self.n_links = 1 if links is None else links.n_links
+        self.features = self._new_features()
         self.free: ConditionalKDE | None = None
         self.collision: ConditionalKDE | None = None
         self.scales: dict[str, Any] = {}
@@ -559,19 +611,51 @@ class KDEPredictor(MotionPredictor):
             patience=3,
         )
         self._rng = np.random.default_rng(self.config.seed)
-        # The per-step contact test: the nearest surface point to each finger centre (body
+        # The per-step contact test: the nearest surface point to each sphere centre (body
         # frame) by a KD-tree, the same test as the checker's finger_contact without scoring
         # every point.
         self._surface_tree = cKDTree(self.checker.surface.points)
-        self._contact_distance = float(np.max(self.checker.finger_radius)) + float(
-            self.checker.contact_margin
-        )
+        self._set_links(self.n_links)
         self._history: list[np.ndarray] = []
-        self._finger: np.ndarray | None = None
+        self._links: np.ndarray | None = None  # (K, 7) current link poses
         self._frame_index = 0
         self.last_model: str = ""
         # (frame, pose before, pose after) of every step the optimiser changed since reset
         self.corrections: list[tuple[int, np.ndarray, np.ndarray]] = []
+
+    # -------------------------------------------------------------- links
+    def _new_features(self, window: int | None = None) -> MotionFeatures:
+        return MotionFeatures(self.config, window, self.n_links, self.checker.table_height)
+
+    def _set_links(self, n_links: int) -> None:
+        """Fix K; the sphere radii and contact distances of the per-step switch."""
+        if self.links is not None and self.links.n_links != n_links:
+            raise InvalidArgumentError(
+                f"the trajectories have K = {n_links} links but links (LinkSpheres) describes "
+                f"{self.links.n_links}; pass spheres for every link"
+            )
+        radius = np.asarray(self.checker.finger_radius, float)
+        if self.links is None and radius.ndim == 1 and len(radius) != n_links:
+            raise InvalidArgumentError(
+                f"the checker has {len(radius)} finger radii but the trajectories have K = "
+                f"{n_links} links; pass links=LinkSpheres(...) or one radius per link"
+            )
+        self.n_links = int(n_links)
+        radii = (np.broadcast_to(radius, (n_links,)) if self.links is None else
+                 self.links.radii)  # fmt: skip
+        self._sphere_radii = None if self.links is None else np.tile(radii, 2)  # now, next
+        self._contact_distance = np.tile(radii, 2) + float(self.checker.contact_margin)
+        if self.optimizer is not None:
+            links = getattr(self.optimizer, "links", None)
+            if links is not None and links.n_links != n_links:
+                raise InvalidArgumentError(
+                    f"the optimizer's links have K = {links.n_links} but the predictor has "
+                    f"K = {n_links}; build both with the same LinkSpheres"
+                )
+
+    def _centres(self, link_poses: np.ndarray) -> np.ndarray:
+        """World sphere centres ``(..., M, 3)`` of link poses ``(..., K, 7)``."""
+        return link_poses[..., 4:] if self.links is None else self.links.centres(link_poses)
 
     # -------------------------------------------------------------- fitting
     @property
@@ -584,8 +668,9 @@ class KDEPredictor(MotionPredictor):
         clone.__dict__.update(self.__dict__)
         clone.optimizer = optimizer
         clone._rng = np.random.default_rng(self.config.seed)
+        clone._set_links(self.n_links)
         clone._history = []
-        clone._finger = None
+        clone._links = None
         clone.corrections = []
         return clone
 
@@ -603,25 +688,28 @@ class KDEPredictor(MotionPredictor):
                     f"cleaned has {len(cleaned)} tracks for {len(trajectories)} pushes"
                 )
             return [np.asarray(c, float) for c in cleaned]
-        from predictors.kinematic import KinematicOptimizer
+        from predictors.kinematic import KinematicConfig, KinematicOptimizer
 
-        optimizer = KinematicOptimizer(self.checker, rng=self.config.seed)
-        return [optimizer.clean_track(self._poses(t), t.finger_pose[:, 4:]) for t in trajectories]
+        config = self.clean_config or KinematicConfig(height_term=self.n_links == 1)
+        optimizer = KinematicOptimizer(self.checker, config, rng=self.config.seed,
+                                       links=self.links)  # fmt: skip
+        return [optimizer.clean_track_links(self._poses(t), t.link_poses) for t in trajectories]
 
-    def _touching(self, poses: np.ndarray, finger: np.ndarray, finger_next: np.ndarray):
-        """(N,) bool: the checker sees the finger (now or after its next move) touching."""
-        fingers = np.stack([finger, finger_next], axis=1)  # (N, 2, 3)
-        return self.checker.check(poses, fingers).finger_contact.any(axis=1)
+    def _touching(self, poses: np.ndarray, links: np.ndarray, links_next: np.ndarray):
+        """(N,) bool: the checker sees a link sphere (now or after the links' next move)
+        touching; ``links``, ``links_next`` ``(N, K, 7)``."""
+        centres = np.concatenate([self._centres(links), self._centres(links_next)], axis=1)
+        return self.checker.check(poses, centres, self._sphere_radii).finger_contact.any(axis=1)
 
     def _pairs(self, trajectories: Sequence[Trajectory], labels: Sequence[np.ndarray]) -> _Pairs:
         parts: list[list[np.ndarray]] = [[], [], [], []]
         truth_agree = []
         for traj, label_poses in zip(trajectories, labels, strict=True):
-            finger = traj.finger_pose[:, 4:]
-            free, coll, out = self.features.track(self._poses(traj), finger)
+            links = traj.link_poses  # (T, K, 7)
+            free, coll, out = self.features.track(self._poses(traj), links[..., 4:])
             t = np.arange(1, len(traj) - 1)
-            touching = self._touching(label_poses[t], finger[t], finger[t + 1])
-            true_touch = self._touching(traj.object_pose[t], finger[t], finger[t + 1])
+            touching = self._touching(label_poses[t], links[t], links[t + 1])
+            true_touch = self._touching(traj.object_pose[t], links[t], links[t + 1])
             truth_agree.append(touching == true_touch)
             for part, value in zip(
                 parts, (free[~touching], out[~touching], coll[touching], out[touching]), strict=True
@@ -646,9 +734,10 @@ class KDEPredictor(MotionPredictor):
                 f"KDEPredictor for {self.object_name!r} got pushes of {sorted(others)}; fit one "
                 "predictor per object"
             )
+        self._set_links(trajectories[0].n_links)
         labels = self._label_poses(trajectories, cleaned)
         cfg = self.config
-        self.features = MotionFeatures(cfg)
+        self.features = self._new_features()
         if cfg.bandwidth == "fixed" or len(trajectories) < 5:
             scales = {"global": cfg.bandwidth_scale or 1.0, **dict(cfg.block_scales or ())}
         else:
@@ -671,9 +760,10 @@ class KDEPredictor(MotionPredictor):
             return np.array([scales.get(b, 1.0) for b in feats.block_of_dims(blocks)])
 
         self.free = ConditionalKDE(pairs.free_in, pairs.free_out, scales["global"], k,
-                                   block_scales(_FREE_INPUT), out_scale)  # fmt: skip
+                                   block_scales(feats.free_input), out_scale)  # fmt: skip
         self.collision = ConditionalKDE(pairs.coll_in, pairs.coll_out, scales["global"], k,
-                                        block_scales(_COLLISION_INPUT), out_scale)  # fmt: skip
+                                        block_scales(feats.collision_input),
+                                        out_scale)  # fmt: skip
         self.scales = dict(scales)
 
     def validation_folds(self, trajectories: Sequence[Trajectory],
@@ -701,8 +791,9 @@ class KDEPredictor(MotionPredictor):
             segments = []
             for i in held:
                 poses, finger = self._poses(trajectories[i]), trajectories[i].finger_pose
+                links = trajectories[i].link_poses
                 label = poses if labels is None else labels[i]
-                touching = self._touching(label[:-1], finger[:-1, 4:], finger[1:, 4:])
+                touching = self._touching(label[:-1], links[:-1], links[1:])
                 first = int(np.argmax(touching)) if touching.any() else 0
                 for j in range(cfg.selection_segments):
                     begin = max(0, first - _SELECTION_LEAD) + j * length
@@ -735,15 +826,18 @@ class KDEPredictor(MotionPredictor):
         folds = self.validation_folds(trajectories, labels)
         tried: dict[str, float] = {}
         pairs: dict[tuple[int, int], _Pairs] = {}  # (fold, window) -> training pairs
+        blocks = self.features.blocks
+        # two more evaluations per block beyond the push blocks (K > 1 links)
+        max_evals = _MAX_SELECTION_EVALS + 2 * (len(blocks) - len(BLOCKS))
 
         def error(scales: dict[str, float], window: int) -> float:
             key = f"window={window}," + ",".join(
-                f"{b}={scales.get(b, 1.0):.4g}" for b in ("global", *BLOCKS)
+                f"{b}={scales.get(b, 1.0):.4g}" for b in ("global", *blocks)
             )
             if key not in tried:
-                if len(tried) >= _MAX_SELECTION_EVALS:
+                if len(tried) >= max_evals:
                     return np.inf
-                self.features = MotionFeatures(cfg, window)
+                self.features = self._new_features(window)
                 errors = []
                 for f, (fit, segments) in enumerate(folds):
                     if (f, window) not in pairs:
@@ -765,14 +859,14 @@ class KDEPredictor(MotionPredictor):
         best_error = error(best, window)
         if cfg.bandwidth == "blocks":
             for step in cfg.block_steps:  # one sweep per step size
-                for block in BLOCKS:
+                for block in blocks:
                     for factor in (step, 1.0 / step):
                         trial = {**best, block: best.get(block, 1.0) * factor}
                         trial_error = error(trial, window)
                         if trial_error < best_error * (1.0 - _MIN_GAIN):
                             best, best_error = trial, trial_error
                             break
-        self.features = MotionFeatures(cfg, window)
+        self.features = self._new_features(window)
         self.selection = {"scales": best, "window": window, "rollout_l1": best_error,
                           "tried": tried, "folds": len(folds),
                           "held_out_pushes": int(sum(len(trajectories) - len(f) for f, _ in
@@ -783,27 +877,14 @@ class KDEPredictor(MotionPredictor):
     # -------------------------------------------------------------- prediction
     def reset(self, object_start: np.ndarray, finger_start: np.ndarray) -> None:
         """Start from ``(H, 7)`` object poses (H >= 2; the last is the current frame) and the
-        ``(2, 7)`` finger poses of the last two of those frames."""
+        ``(2, 7)`` finger poses (``(2, K, 7)`` link poses) of the last two of those frames."""
         self._require_fitted()
-        start = np.asarray(object_start, float)
-        finger = np.asarray(finger_start, float)
-        if start.ndim != 2 or start.shape[1] != 7 or len(start) < 2:
-            raise InvalidArgumentError(
-                f"object_start must be (H, 7) poses with H >= 2 (previous and current frame "
-                f"last), got shape {start.shape}"
-            )
-        if finger.shape != (2, 7):
-            raise InvalidArgumentError(
-                f"finger_start must be (2, 7) finger poses at the last two start frames, got "
-                f"shape {finger.shape}"
-            )
-        if not (np.isfinite(start).all() and np.isfinite(finger).all()):
-            raise InvalidArgumentError("object_start and finger_start must be finite")
+        start, links = self._check_start(object_start, finger_start)
         k = self.features.window
         # The object rested before the first given frame (see MotionFeatures.track).
         pad = max(0, k + 1 - len(start))
         self._history = [start[0].copy()] * pad + [p.copy() for p in start[-(k + 1) :]]
-        self._finger = finger[1, 4:].copy()
+        self._links = links[1].copy()
         self._rng = np.random.default_rng(self.config.seed)
         self._frame_index = len(start)
         self.corrections = []
@@ -813,7 +894,7 @@ class KDEPredictor(MotionPredictor):
             # the motion input as a fake velocity of several mm per frame. So the current start
             # frame is corrected here and the whole history moved with it (the world-frame
             # correction D = O' O^-1 applied to every frame leaves the start motion unchanged).
-            result = self.optimizer.correct(self._history[-1], self._finger[None])
+            result = self.optimizer.correct_links(self._history[-1], self._links)
             if result.optimized:
                 shift = geometry.compose(result.pose, geometry.inverse(self._history[-1]))
                 self.corrections.append((len(start) - 1, self._history[-1], result.pose))
@@ -821,21 +902,17 @@ class KDEPredictor(MotionPredictor):
 
     def predict(self, finger_next: np.ndarray) -> np.ndarray:
         self._require_fitted()
-        if self._finger is None:
+        if self._links is None:
             raise InvalidArgumentError("call reset(object_start, finger_start) before predict")
-        finger_next = np.asarray(finger_next, float)
-        if finger_next.shape != (7,) or not np.isfinite(finger_next).all():
-            raise InvalidArgumentError(
-                f"finger_next must be a finite (7,) finger pose, got shape {finger_next.shape}"
-            )
-        finger_next = finger_next[4:]
+        links_next = self._check_next(finger_next)  # (K, 7)
         k = self.features.window
         cur, earlier = self._history[-1], self._history[-1 - k]
-        free, coll = self.features.inputs(earlier[None], cur[None], self._finger[None],
-                                          finger_next[None])  # fmt: skip
+        free, coll = self.features.inputs(earlier[None], cur[None], self._links[None, :, 4:],
+                                          links_next[None, :, 4:])  # fmt: skip
         rot = geometry.quat_to_matrix(cur[:4])
-        body = (np.stack([self._finger, finger_next]) - cur[4:]) @ rot  # R^T (f - p), (2, 3)
-        touching = bool(self._surface_tree.query(body)[0].min() < self._contact_distance)
+        centres = np.concatenate([self._centres(self._links), self._centres(links_next)])
+        body = (centres - cur[4:]) @ rot  # R^T (c - p), (2 M, 3): every sphere now and next
+        touching = bool(np.any(self._surface_tree.query(body)[0] < self._contact_distance))
         model, x = (self.collision, coll[0]) if touching else (self.free, free[0])
         self.last_model = "collision" if touching else "free"
         if self.config.argmax == "pso":
@@ -846,19 +923,14 @@ class KDEPredictor(MotionPredictor):
         nxt = self.features.apply(cur, feature)
         if self.optimizer is not None:
             change = geometry.pose_change(cur, nxt)
-            result = self.optimizer.correct(nxt, finger_next[None], predicted_change=change)
+            result = self.optimizer.correct_links(nxt, links_next, predicted_change=change)
             if result.optimized:
                 self.corrections.append((self._frame_index, nxt, result.pose))
             nxt = result.pose
         self._frame_index += 1
         self._history = self._history[1:] + [nxt]
-        self._finger = finger_next
+        self._links = links_next
         return nxt
-
-    def rollout(self, object_start: np.ndarray, finger_poses: np.ndarray) -> np.ndarray:
-        self._require_fitted()
-        start, finger = check_rollout_inputs(object_start, finger_poses)
-        return super().rollout(start, finger)
 
     # -------------------------------------------------------------- persistence
     def save(self, path: str | os.PathLike) -> Path:
@@ -868,20 +940,44 @@ class KDEPredictor(MotionPredictor):
             "kde": self.config.to_dict(),
             "scales": self.scales,
             "window": self.features.window,
+            "n_links": self.n_links,
             "selection": {k: v for k, v in self.selection.items() if k != "tried"},
         }
         arrays = {"free_in": self.free.inputs, "free_out": self.free.outputs,
                   "coll_in": self.collision.inputs, "coll_out": self.collision.outputs}  # fmt: skip
+        if self.links is not None:
+            arrays["link_spheres"] = self.links.to_array()
         return save_checkpoint(path, "kde", _VERSION, to_jsonable(config), arrays)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, optimizer=None) -> KDEPredictor:
-        config, arrays = load_checkpoint(path, "kde", _VERSION)
+    def load(cls, path: str | os.PathLike, optimizer=None,
+             checker: CollisionChecker | None = None) -> KDEPredictor:  # fmt: skip
+        """Read a model written by :meth:`save` (checkpoint versions 2, push, and 3).
+
+        Args:
+            path: the checkpoint.
+            optimizer: post-prediction optimiser, as in the constructor.
+            checker: the collision checker (default: the push scene's for the object name;
+                pass the one the model was fitted with for other scenes). The link spheres come
+                from the checkpoint.
+        """
+        config, arrays = load_checkpoint(path, "kde", _READABLE_VERSIONS)
+        links = None
+        if "link_spheres" in arrays:
+            links = LinkSpheres(arrays["link_spheres"])
         predictor = cls(config["object_name"], KDEConfig.from_dict(config["kde"]),
-                        optimizer=optimizer)  # fmt: skip
+                        optimizer=optimizer, checker=checker, links=links)  # fmt: skip
         pairs = _Pairs(arrays["free_in"], arrays["free_out"], arrays["coll_in"],
                        arrays["coll_out"])  # fmt: skip
-        predictor.features = MotionFeatures(predictor.config, int(config["window"]))
+        predictor._set_links(int(config.get("n_links", 1)))  # version 2: one finger
+        predictor.features = predictor._new_features(int(config["window"]))
+        expected = sum(predictor.features.sizes[b] for b in predictor.features.collision_input)
+        if pairs.coll_in.shape[1:] != (expected,):
+            raise CheckpointError(
+                f"checkpoint {path} has collision inputs of {pairs.coll_in.shape[1:]} dims but "
+                f"K = {predictor.n_links} links need {expected}; re-create it by fitting the kde "
+                "predictor and calling save()"
+            )
         predictor._build(pairs, {k: float(v) for k, v in config["scales"].items()})
         predictor.selection = config.get("selection", {})
         return predictor

@@ -13,6 +13,13 @@ eq. (9) with particle swarm optimisation (:func:`predictors.pso.minimize`)::
 The same optimiser cleans noisy tracked training trajectories (:meth:`KinematicOptimizer.
 clean_track`), the paper's second use of it.
 
+The fingers are spheres with centres in the world. A manipulator of K contact links (a hand) is
+given as :class:`kopt_gym.collision.LinkSpheres` (S spheres in each link's frame):
+:meth:`KinematicOptimizer.correct_links` and :meth:`~KinematicOptimizer.clean_track_links` take
+``(K, 7)`` link poses per frame and penalise every link sphere. For a grasped object the height
+term should be off (``KinematicConfig(height_term=False)``, the paper, sec. IV: with it the
+optimiser prefers to lower the object, and the robot "loses" it).
+
 Speed: one call costs a single-pose check of all points (tens of microseconds), after which a
 pose without penetration is returned as is. Otherwise the swarm is seeded with corrections that
 free the deepest points, the search box is shrunk to where those seeds can still be beaten, and
@@ -35,7 +42,7 @@ from scipy.spatial import ConvexHull, QhullError
 from tqdm.auto import tqdm
 
 from kopt_gym import geometry
-from kopt_gym.collision import CollisionChecker
+from kopt_gym.collision import CollisionChecker, LinkSpheres
 from kopt_gym.errors import InvalidArgumentError
 from predictors.pso import PSOConfig, minimize
 
@@ -110,8 +117,11 @@ class KinematicConfig:
             10 cm object several mm into the table; cleaning six recorded pushes (polyflap,
             cylinder) with 25 gives a mean distance to the true poses of 7.44 mm and 2.75 deg
             (tracked: 8.23 mm, 3.27 deg), with 100 (equal cost 5 cm out) 7.63 mm and 3.01 deg.
-        use_height: include the third term (the paper drops it for multi-finger grasps, where it
-            would pull a held object out of the hand).
+        height_term: include the third term (on for push; the paper drops it for multi-finger
+            grasps, where it pulls a held object down out of the hand: see
+            ``tests/test_k_contacts.py``).
+        use_height: the former name of ``height_term`` (kopt-gym 0.1); if given it sets
+            ``height_term`` and is then cleared to None.
         c_height: ``c_z``, per m of height of ``O'_t`` above the table. 300 makes lifting cost
             1.3x a sideways move, so a finger penetration is resolved by sliding the object
             rather than lifting it over the finger. It must stay below ``c_position -
@@ -152,7 +162,7 @@ class KinematicConfig:
     depth_scale: float = 0.01
     c_position: float = 1000.0
     c_quaternion: float = 25.0
-    use_height: bool = True
+    height_term: bool = True
     c_height: float = 300.0
     c_direction_position: float = 300.0
     c_direction_quaternion: float = 7.5
@@ -166,16 +176,25 @@ class KinematicConfig:
             n_particles=32, max_iter=20, tol=0.005, patience=3, velocity_clamp=0.1
         )
     )
+    use_height: bool | None = None  # deprecated alias of height_term
 
     def __post_init__(self) -> None:
+        if self.use_height is not None:
+            if not isinstance(self.use_height, bool):
+                raise InvalidArgumentError(
+                    f"KinematicConfig.use_height (now height_term) must be True or False, got "
+                    f"{self.use_height!r}"
+                )
+            object.__setattr__(self, "height_term", self.use_height)
+            object.__setattr__(self, "use_height", None)
         if self.penetration not in PENETRATION_TERMS:
             raise InvalidArgumentError(
                 f"KinematicConfig.penetration must be one of {PENETRATION_TERMS}, got "
                 f"{self.penetration!r}"
             )
-        if not isinstance(self.use_height, bool):
+        if not isinstance(self.height_term, bool):
             raise InvalidArgumentError(
-                f"KinematicConfig.use_height must be True or False, got {self.use_height!r}"
+                f"KinematicConfig.height_term must be True or False, got {self.height_term!r}"
             )
         if not isinstance(self.pso, PSOConfig):
             raise InvalidArgumentError(
@@ -381,6 +400,9 @@ class KinematicOptimizer:
             :func:`kopt_gym.envs.push.make_push_checker`.
         config: constants, search box and swarm settings, see :class:`KinematicConfig`.
         rng: seed or generator of the swarm; the same seed gives the same corrections.
+        links: the spheres of K contact links for :meth:`correct_links` (their radii replace
+            the checker's finger radii), or None: one sphere of the checker's finger radius at
+            each link's origin (a push finger).
     """
 
     def __init__(
@@ -388,6 +410,7 @@ class KinematicOptimizer:
         checker: CollisionChecker,
         config: KinematicConfig = KinematicConfig(),  # noqa: B008 - frozen, safe to share
         rng: np.random.Generator | int | None = None,
+        links: LinkSpheres | None = None,
     ) -> None:
         if not isinstance(checker, CollisionChecker):
             raise InvalidArgumentError(
@@ -398,14 +421,20 @@ class KinematicOptimizer:
             raise InvalidArgumentError(
                 f"config must be a KinematicConfig, got {type(config).__name__}"
             )
+        if links is not None and not isinstance(links, LinkSpheres):
+            raise InvalidArgumentError(
+                f"links must be a LinkSpheres (K, S, 4) or None, got {type(links).__name__}"
+            )
         self.checker = checker
         self.config = config
+        self.links = links
         self._rng = _rng(rng)
 
         points = np.array(checker.surface.points, dtype=np.float64)  # (K, 3) body frame
         self._points = points
         self._sq_points = np.einsum("ki,ki->k", points, points)  # (K,)
-        self._radius = np.asarray(checker.finger_radius, dtype=np.float64)  # () or (N,)
+        radius = checker.finger_radius if links is None else links.radii
+        self._radius = np.asarray(radius, dtype=np.float64)  # () or (N,): one per sphere
         self._table = float(checker.table_height)
         self._ground_radius = float(checker.ground_radius)
         # Clearance above the ground sphere of a point at height h above the table plane and
@@ -547,7 +576,7 @@ class KinematicOptimizer:
     def _other_terms(self, x: np.ndarray, height: np.ndarray, pred) -> np.ndarray:
         """Terms 2-4 of eq. (9) for corrections ``x`` ``(P, 7)`` and heights ``(P,)``, m."""
         cost = np.log1p(np.abs(x - _IDENTITY)) @ self._c_stay  # eq. (9), second term
-        if self.config.use_height:
+        if self.config.height_term:
             cost += self.config.c_height * height  # eq. (9), third term
         if pred is not None:
             cost += np.abs(x - pred) @ self._c_dir  # eq. (9), fourth term
@@ -784,7 +813,7 @@ class KinematicOptimizer:
         up = scene.rot[2]
         budget = best_cost
         slope = cfg.c_position * math.log1p(mt) / mt
-        if cfg.use_height:
+        if cfg.height_term:
             budget -= cfg.c_height * (pose[6] - self._table)
             slope -= cfg.c_height * float(np.abs(up).max())
         bounds = [budget / slope] if slope > 0.0 else []
@@ -886,7 +915,7 @@ class KinematicOptimizer:
         scene = self._scene(pose, fingers)
         radius = np.broadcast_to(self._radius, (fingers.shape[0],))
         cost_before = self._scene_penetration(scene, radius)  # + eq. (9) terms 3-4 at T_N:
-        if self.config.use_height:
+        if self.config.height_term:
             cost_before += self.config.c_height * (pose[6] - self._table)
         if pred is not None:
             cost_before += float(np.abs(_IDENTITY - pred) @ self._c_dir)
@@ -990,3 +1019,40 @@ class KinematicOptimizer:
             cleaned_unit = unit[t] if not result.optimized else result.pose
             warm = result.correction if result.optimized else None
         return cleaned
+
+    def _link_centres(self, link_poses, name: str, frames: int | None) -> np.ndarray:
+        """World sphere centres ``(.., M, 3)`` of ``(.., K, 7)`` link poses."""
+        arr = _array(link_poses, name)
+        lead = () if frames is None else (frames,)
+        k = None if self.links is None else self.links.n_links
+        if arr.ndim != len(lead) + 2 or arr.shape[-1] != 7 or (k is not None and (
+                arr.shape[-2] != k)) or arr.shape[: len(lead)] != lead:  # fmt: skip
+            want = ", ".join(map(str, (*lead, "K" if k is None else k, 7)))
+            raise InvalidArgumentError(
+                f"{name} must have shape ({want}) (one [qw qx qy qz x y z] world pose per "
+                f"link), got {arr.shape}"
+            )
+        if self.links is None:
+            return arr[..., 4:]
+        return self.links.centres(arr)
+
+    def correct_links(
+        self,
+        pose: np.ndarray,
+        link_poses: np.ndarray,
+        predicted_change: np.ndarray | None = None,
+        warm_start: np.ndarray | None = None,
+    ) -> CorrectionResult:
+        """:meth:`correct` against every sphere of K links at ``link_poses`` ``(K, 7)`` (world
+        ``[qw qx qy qz x y z]``, m), the spheres from ``links`` (see the constructor)."""
+        centres = self._link_centres(link_poses, "link_poses", None)
+        return self.correct(pose, centres, predicted_change, warm_start)
+
+    def clean_track_links(
+        self, poses: np.ndarray, link_poses: np.ndarray, progress: bool = False
+    ) -> np.ndarray:
+        """:meth:`clean_track` against K links: ``link_poses`` ``(T, K, 7)`` per frame."""
+        track = _array(poses, "poses")
+        frames = len(track) if track.ndim == 2 else None
+        return self.clean_track(poses, self._link_centres(link_poses, "link_poses", frames),
+                                progress)  # fmt: skip

@@ -39,7 +39,7 @@ from kopt_gym.envs.push import PUSH_OBJECTS
 from kopt_gym.errors import CheckpointError, InvalidArgumentError
 from kopt_gym.metrics import pose_l1_error
 from kopt_gym.paths import PUSH_ASSETS_DIR
-from predictors.base import MotionPredictor, as_trajectories, check_rollout_inputs
+from predictors.base import MotionPredictor, as_trajectories
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 
 __all__ = ["PARAM_NAMES", "PhysicsPredictor", "TuningResult", "default_bounds"]
@@ -306,13 +306,10 @@ class PhysicsPredictor(MotionPredictor):
         (linear velocity in the world frame, angular in the body frame, over 1/30 s) and the
         finger, with its servo target, at ``finger_start[1]``."""
         self._require_fitted()
-        obj, fin = check_rollout_inputs(object_start, finger_start)
+        obj, fin = self._check_start(object_start, finger_start, min_history=None)
+        fin = fin[:, 0]  # (2, 7): the push scene has one finger (n_links = 1)
         for quat in obj[:, :4]:
             _norm(quat)
-        if fin.shape != (2, 7):
-            raise InvalidArgumentError(
-                f"finger_start must be (2, 7) finger poses at frames 0 and 1, got {fin.shape}"
-            )
         env = self._env
         env.reset(
             options={
@@ -345,11 +342,7 @@ class PhysicsPredictor(MotionPredictor):
         self._require_fitted()
         if not self._started:
             raise InvalidArgumentError("call reset(object_start, finger_start) before predict")
-        finger = np.asarray(finger_next, dtype=float)
-        if finger.shape != (7,) or not np.isfinite(finger).all():
-            raise InvalidArgumentError(
-                f"finger_next must be a finite (7,) pose, got shape {finger.shape}"
-            )
+        finger = self._check_next(finger_next)[0]  # (7,): one finger
         env = self._env
         target = finger[4:]
         if self.lag_compensation:

@@ -35,41 +35,33 @@ class _Reference(MotionPredictor):
         return self._fitted
 
     def fit(self, trajectories: TrajectoryDataset | Sequence[Trajectory]):
-        as_trajectories(trajectories)  # the same input checks as the learned predictors
+        # the same input checks as the learned predictors; K is taken from the data
+        self.n_links = as_trajectories(trajectories)[0].n_links
         self._fitted = True
         return self
 
-    def _start(self, object_start: np.ndarray) -> np.ndarray:
+    def _start(self, object_start: np.ndarray, finger_start: np.ndarray) -> np.ndarray:
         self._require_fitted()
-        start = np.asarray(object_start, float)
-        if start.ndim != 2 or start.shape[1] != 7 or len(start) < 2:
-            raise InvalidArgumentError(
-                f"object_start must be (H, 7) poses with H >= 2, got shape {start.shape}"
-            )
-        if not np.isfinite(start).all():
-            raise InvalidArgumentError("object_start must be finite")
+        start, _ = self._check_start(object_start, finger_start)
         return geometry.normalize(start)
 
     def predict(self, finger_next: np.ndarray) -> np.ndarray:
         self._require_fitted()
         if self._pose is None:
             raise InvalidArgumentError("call reset(object_start, finger_start) before predict")
-        finger = np.asarray(finger_next, float)
-        if finger.shape != (7,) or not np.isfinite(finger).all():
-            raise InvalidArgumentError(
-                f"finger_next must be a finite (7,) finger pose, got shape {finger.shape}"
-            )
+        self._check_next(finger_next)
         self._pose = geometry.compose(self._pose, self._change)
         return self._pose.copy()
 
     def save(self, path: str | os.PathLike) -> Path:
         self._require_fitted()
-        return save_checkpoint(path, self.name, 1, {}, {})
+        return save_checkpoint(path, self.name, 1, {"n_links": self.n_links}, {})
 
     @classmethod
     def load(cls, path: str | os.PathLike):
-        load_checkpoint(path, cls.name, 1)
+        config, _ = load_checkpoint(path, cls.name, 1)
         predictor = cls()
+        predictor.n_links = int(config.get("n_links", 1))  # files before K links: one finger
         predictor._fitted = True
         return predictor
 
@@ -80,7 +72,7 @@ class ConstantPredictor(_Reference):
     name = "constant"
 
     def reset(self, object_start: np.ndarray, finger_start: np.ndarray) -> None:
-        self._pose = self._start(object_start)[-1]
+        self._pose = self._start(object_start, finger_start)[-1]
         self._change = geometry.IDENTITY_POSE.copy()
 
 
@@ -90,6 +82,6 @@ class ConstantVelocityPredictor(_Reference):
     name = "constant_velocity"
 
     def reset(self, object_start: np.ndarray, finger_start: np.ndarray) -> None:
-        start = self._start(object_start)
+        start = self._start(object_start, finger_start)
         self._pose = start[-1]
         self._change = geometry.pose_change(start[-2], start[-1])

@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 from kopt_gym import geometry
 from kopt_gym.collision import (
     CollisionChecker,
+    LinkSpheres,
     SurfacePoints,
     ground_sphere_centres,
     sphere_point_depths,
@@ -414,3 +415,64 @@ def test_from_body_rejects_bad_arguments():
         SurfacePoints.from_body(model, "obj", jitter=-1.0, geom_group=0)
     with pytest.raises(InvalidArgumentError, match="rng"):
         SurfacePoints.from_body(model, "obj", rng="seed", geom_group=0)
+
+
+# ------------------------------------------------------------------------------ link spheres
+
+
+def test_link_sphere_centres_follow_the_link_poses():
+    rng = np.random.default_rng(7)
+    spheres = np.zeros((3, 2, 4))
+    spheres[:, 0] = np.column_stack([rng.normal(0, 0.02, (3, 3)), [0.01, 0.008, 0.009]])
+    spheres[1, 1] = [0.0, 0.0, 0.03, 0.007]  # links 0 and 2: one sphere and one padding row
+    links = LinkSpheres(spheres)
+    assert links.n_links == 3 and links.n_spheres == 4
+    np.testing.assert_array_equal(links.link_of_sphere, [0, 1, 1, 2])
+    poses = _random_poses(rng, 15).reshape(5, 3, 7)  # (P, K, 7)
+    centres = links.centres(poses)
+    assert centres.shape == (5, 4, 3)
+    for p in range(5):
+        for m, k in enumerate(links.link_of_sphere):
+            rot = Rotation.from_quat(poses[p, k, :4], scalar_first=True)
+            expected = rot.apply(np.array(links.offsets[m])) + poses[p, k, 4:]
+            np.testing.assert_allclose(centres[p, m], expected, atol=1e-12)
+    np.testing.assert_array_equal(links.per_link([[True, False, False, False]]), [[1, 0, 0]])
+    np.testing.assert_array_equal(links.per_link([False, False, True, True]), [0, 1, 1])
+
+
+def test_padding_spheres_never_collide_and_check_links_equals_check():
+    # a point 1 mm from link 0's origin, which holds only a padding sphere besides a far one
+    checker = CollisionChecker(np.array([[0.001, 0.0, 0.0]]), 0.01, TABLE)
+    links = LinkSpheres([[[0.0, 0.0, 0.05, 0.01], [0.0, 0.0, 0.0, 0.0]]])
+    identity = np.array([1.0, 0, 0, 0, 0, 0, 0])
+    far = checker.check_links(np.r_[1.0, 0, 0, 0, 0, 0, 1.0], identity[None], links)
+    assert not far.finger_contact.any() and far.max_finger_depth == 0.0
+    one = LinkSpheres.single(0.01, n_links=2)
+    link_poses = np.array([[1.0, 0, 0, 0, 0.0, 0.0, 1.005], [1.0, 0, 0, 0, 0.5, 0, 1.0]])
+    obj = np.array([1.0, 0, 0, 0, 0.0, 0, 1.0])
+    a = checker.check_links(obj, link_poses, one)
+    b = checker.check(obj, link_poses[:, 4:])
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert a.finger_contact.tolist() == [True, False]
+
+
+@pytest.mark.parametrize(
+    "spheres, match",
+    [
+        (np.zeros((2, 4)), r"\(K, S, 4\)"),
+        (np.zeros((1, 0, 4)), r"\(K, S, 4\)"),
+        ([[[0, 0, 0, -0.01]]], ">= 0"),
+        ([[[0, 0, 0, 0.01]], [[0, 0, 0, 0.0]]], r"links \[1\] have no sphere"),
+        ([[[0, 0, np.nan, 0.01]]], "NaN"),
+    ],
+)
+def test_bad_link_spheres_raise(spheres, match):
+    with pytest.raises(InvalidArgumentError, match=match):
+        LinkSpheres(np.asarray(spheres, dtype=float))
+
+
+def test_link_poses_of_the_wrong_shape_raise():
+    links = LinkSpheres.single(0.01, n_links=3)
+    with pytest.raises(InvalidArgumentError, match=r"\(\.\.\., 3, 7\)"):
+        links.centres(np.zeros((2, 7)))

@@ -90,7 +90,7 @@ def test_collision_model_is_used_exactly_when_the_finger_touches(config, pushes)
     used = set()
     for t in range(2, len(test)):
         previous = predictor._history[-1]
-        finger = predictor._finger
+        finger = predictor._links[0, 4:]  # the current finger centre (link 0 of K = 1)
         predictor.predict(test.finger_pose[t])
         fingers = np.stack([finger, test.finger_pose[t, 4:]])
         touching = bool(checker.check(previous, fingers).finger_contact.any())

@@ -377,9 +377,16 @@ def test_bad_inputs_raise_clear_errors(checkers):
         ({"max_translation": float("nan")}, "max_translation"),
         ({"max_rotation": 0.7}, "max_rotation"),
         ({"use_height": 1}, "use_height"),
+        ({"height_term": "no"}, "height_term"),
         ({"pso": {"n_particles": 8}}, "PSOConfig"),
     ],
 )
 def test_bad_config_raises(kwargs, match):
     with pytest.raises(InvalidArgumentError, match=match):
         KinematicConfig(**kwargs)
+
+
+def test_use_height_is_the_old_name_of_height_term():
+    assert KinematicConfig(use_height=False) == KinematicConfig(height_term=False)
+    assert KinematicConfig(use_height=False).height_term is False
+    assert KinematicConfig().height_term is True  # push keeps the height term
