@@ -363,7 +363,8 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
     def scan_object(self, rng: np.random.Generator | int | None = None) -> DepthScan:
         """Scan the object now from the four pre-grasp viewpoints
         (:func:`~kopt_gym.envs.lift.scene.scan_viewpoints`); points with depth noise on the
-        object only (segmented by body), in its body frame (m), 5 mm voxels (as the handover scan)."""
+        object only (segmented by body), in its body frame (m), 5 mm voxels (as the handover
+        scan)."""
         pose = self._object_pose()
         views = scan_viewpoints(pose, yaw_of(pose[:4]))
         mujoco.mj_kinematics(self.model, self.data)

@@ -1,0 +1,584 @@
+"""The paper's multi-contact lift experiment (sec. V, Fig. 9), on every leave-one-out split.
+
+Per object, 12 lifts of the scripted reference-following policy (each its own randomised
+reference, the object's physics hidden and fixed per seed, :mod:`kopt_gym.envs.lift.collect`).
+For each of the 12 splits, every condition is fitted on 11 lifts and predicts the 12th open loop
+over its 15 s from the tracked frames 0-1 and the recorded finger-link poses ``(T, K, 7)``; the
+object model every condition sees is the test lift's own pre-grasp scan (never the true shape).
+
+Conditions:
+
+==================  ==========================================================================
+``constant``        the object never moves (trivial reference)
+``rigid_grasp``     the object moves with the wrist from the closing until the hand opens
+                    (:class:`predictors.rigid_grasp.RigidGraspPredictor`)
+``physics_default`` the nominal lift scene, hand driven kinematically along the links
+                    (:class:`predictors.lift_physics.LiftPhysicsPredictor`)
+``physics_tuned``   the same with mass and friction fitted to training lifts
+``kde``             the K-link KDE (eq. 4 with N = 3 links) on the raw tracks
+``kde_opt``         + the kinematic optimiser (eq. 9) after every predicted step, height term
+                    off (sec. IV: on for multi-finger contact the robot "loses" the object)
+``kde_opt_height``  the same with the height term on (for comparison)
+``kde_clean``       the KDE trained on tracks cleaned by the optimiser (kde's bandwidths)
+``kde_clean_opt``   both (the paper's full method)
+==================  ==========================================================================
+
+Per split and condition: the final-pose position (mm) and rotation (deg) error against the true
+pose, the eq. (10) error (``mean_err``, against the true trajectory; ``err_track`` against the
+tracked one, the paper's reference), the position error vs time, the lag (s) of the predicted
+behind the true trajectory by cross-correlation (:func:`lag_seconds`), penetrations of the finger
+links into the object at the predicted poses measured with MuJoCo's geom distances on the true
+shape (:class:`kopt_gym.envs.lift.contact.LinkPenetrationProbe`, never the optimiser's points),
+and for the physics conditions ``held_s``, the longest time every link touched the simulated
+object (the recorded lifts hold it for ``held_s_true``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from kopt_gym import metrics, stats
+from kopt_gym.collision import CollisionChecker, LinkSpheres
+from kopt_gym.envs.lift import hand
+from kopt_gym.envs.lift.collect import LiftEpisode, collect_lifts, hidden_physics
+from kopt_gym.envs.lift.contact import LinkPenetrationProbe
+from kopt_gym.envs.lift.objects import LIFT_OBJECTS
+from kopt_gym.envs.lift.scene import TABLE_HEIGHT
+from kopt_gym.errors import InvalidArgumentError
+from predictors.base import MotionPredictor
+from predictors.kde import KDEConfig, KDEPredictor
+from predictors.kinematic import KinematicConfig, KinematicOptimizer
+from predictors.lift_physics import LiftPhysicsPredictor, held_seconds
+from predictors.reference import ConstantPredictor
+from predictors.rigid_grasp import RigidGraspPredictor
+
+__all__ = [
+    "CONDITIONS",
+    "LEARNED",
+    "OPTIMISED",
+    "LiftBenchConfig",
+    "lag_seconds",
+    "run_object",
+    "learned_predictors",
+    "lag_sweep",
+    "goals",
+]
+
+CONDITIONS = (
+    "constant",
+    "rigid_grasp",
+    "physics_default",
+    "physics_tuned",
+    "kde",
+    "kde_opt",
+    "kde_opt_height",
+    "kde_clean",
+    "kde_clean_opt",
+)
+LEARNED = ("kde", "kde_opt", "kde_opt_height", "kde_clean", "kde_clean_opt")
+OPTIMISED = ("kde_opt", "kde_opt_height", "kde_clean_opt")
+PHYSICS = ("physics_default", "physics_tuned")
+METRICS = ("final_pos_mm", "final_rot_deg", "mean_err", "err_track", "lag_s", "penetration_mm")
+DT = 1 / 30
+
+
+@dataclasses.dataclass(frozen=True)
+class LiftBenchConfig:
+    """Sizes and settings of the lift benchmark (see the module docstring).
+
+    ``splits``: which test lifts (indices into the ``episodes`` lifts) to run, None for all;
+    ``lag_scales``: KDE bandwidth multipliers of the lag-vs-bandwidth sweep (``lag_objects``,
+    ``lag_splits`` first splits); ``physics_tune_*``: the tuner's budget.
+    """
+
+    objects: tuple[str, ...] = tuple(LIFT_OBJECTS)
+    episodes: int = 12
+    seed: int = 0
+    splits: tuple[int, ...] | None = None
+    conditions: tuple[str, ...] = CONDITIONS
+    physics_tune_trajectories: int = 3
+    physics_tune_evals: int = 12
+    lag_scales: tuple[float, ...] = (0.5, 1.0, 2.0)
+    lag_objects: tuple[str, ...] = ("stapler",)
+    lag_splits: int = 4
+    kde: KDEConfig = KDEConfig()
+    contact_margin: float = 0.003  # m, checker: a link sphere this near the cloud touches it
+    # m: a squeezing hand sinks ~1 mm into the object (soft contacts) and the scan's depth noise
+    # is ~1.2 mm, so a held object "penetrates" the links on its cloud by up to ~2-3 mm in every
+    # frame; the optimiser leaves poses penetrating less than this unchanged (the goal's 2 mm)
+    # instead of pushing a squeezed object out of the grasp frame after frame.
+    optimizer_tolerance: float = 0.002
+
+    def __post_init__(self) -> None:
+        unknown = set(self.conditions) - set(CONDITIONS)
+        if unknown:
+            raise InvalidArgumentError(
+                f"unknown conditions {sorted(unknown)}; valid conditions: {', '.join(CONDITIONS)}"
+            )
+        bad = set(self.objects) - set(LIFT_OBJECTS)
+        if bad:
+            raise InvalidArgumentError(
+                f"unknown lift objects {sorted(bad)}; valid objects: {', '.join(LIFT_OBJECTS)}"
+            )
+        if not (isinstance(self.episodes, int) and self.episodes >= 3):
+            raise InvalidArgumentError("episodes must be an int >= 3 (train on all but one)")
+        if self.splits is not None and not all(0 <= s < self.episodes for s in self.splits):
+            raise InvalidArgumentError(f"splits must be indices in [0, {self.episodes})")
+
+    @property
+    def split_indices(self) -> tuple[int, ...]:
+        return tuple(range(self.episodes)) if self.splits is None else tuple(self.splits)
+
+
+def lag_seconds(
+    reference: np.ndarray, predicted: np.ndarray, dt: float = DT, max_lag: float = 2.0
+) -> float:
+    """Lag (s) of ``predicted`` behind ``reference`` (``(T, 7)`` poses): the shift of the
+    predicted positions that maximises their correlation with the reference's (both relative to
+    their start, all three axes pooled), within +-``max_lag``; > 0 means the prediction is late.
+    """
+    ref = np.asarray(reference, dtype=float)[:, 4:]
+    pred = np.asarray(predicted, dtype=float)[:, 4:]
+    ref, pred = ref - ref[0], pred - pred[0]
+    n = len(ref)
+    best, best_lag = -np.inf, 0
+    for lag in range(-int(round(max_lag / dt)), int(round(max_lag / dt)) + 1):
+        a, b = (ref[: n - lag], pred[lag:]) if lag >= 0 else (ref[-lag:], pred[: n + lag])
+        a, b = a - a.mean(0), b - b.mean(0)
+        denom = np.sqrt((a * a).sum() * (b * b).sum())
+        score = (a * b).sum() / denom if denom > 0 else -np.inf
+        if score > best:
+            best, best_lag = score, lag
+    return float(best_lag * dt)
+
+
+def _score(test: LiftEpisode, pred: np.ndarray, probe: LinkPenetrationProbe) -> dict[str, Any]:
+    traj = test.trajectory
+    true = traj.object_pose
+    penetration = probe.measure(pred, traj.finger_pose)
+    return {
+        "final_pos_mm": float(metrics.position_error_mm(true[-1], pred[-1])),
+        "final_rot_deg": float(metrics.rotation_error_deg(true[-1], pred[-1])),
+        "mean_err": float(metrics.pose_l1_error(true, pred)),
+        "err_track": float(metrics.pose_l1_error(traj.tracked_object_pose, pred)),
+        "lag_s": lag_seconds(true, pred),
+        "penetration_mm": float(np.median(penetration[traj.contact]))
+        if traj.contact.any()
+        else 0.0,
+        "penetration_p95_mm": float(np.percentile(penetration, 95)),
+        "penetration_max_mm": float(penetration.max()),
+        "pos_mm_curve": metrics.position_error_mm(true, pred).tolist(),
+    }
+
+
+LearnedFactory = Callable[[str, list[LiftEpisode], LiftEpisode, LiftBenchConfig, set],
+                          dict[str, MotionPredictor]]  # fmt: skip
+
+
+def _references(
+    object_name: str,
+    train: list[LiftEpisode],
+    test: LiftEpisode,
+    config: LiftBenchConfig,
+    physics_cache: dict,
+) -> dict[str, MotionPredictor]:
+    """The non-learned conditions for one split (physics fits shared between splits that use
+    the same tuning lifts)."""
+    wanted = set(config.conditions)
+    trajs = [e.trajectory for e in train]
+    out: dict[str, MotionPredictor] = {}
+    if "constant" in wanted:
+        out["constant"] = ConstantPredictor().fit(trajs)
+    if "rigid_grasp" in wanted:
+        out["rigid_grasp"] = RigidGraspPredictor(test.scan.points, test.link_spheres).fit(trajs)
+    if "physics_default" in wanted:
+        if "default" not in physics_cache:
+            physics_cache["default"] = LiftPhysicsPredictor(object_name).fit(trajs)
+        out["physics_default"] = physics_cache["default"]
+    if "physics_tuned" in wanted:
+        key = tuple(t.seed for t in trajs[: config.physics_tune_trajectories])
+        if key not in physics_cache:
+            physics_cache[key] = LiftPhysicsPredictor(
+                object_name,
+                tune=True,
+                tune_trajectories=config.physics_tune_trajectories,
+                tune_max_evals=config.physics_tune_evals,
+            ).fit(trajs)
+        out["physics_tuned"] = physics_cache[key]
+    return out
+
+
+def run_object(
+    object_name: str,
+    config: LiftBenchConfig,
+    learned: LearnedFactory | None = None,
+    log: Callable[[str], None] = print,
+    progress: Callable[[], None] | None = None,
+) -> dict[str, Any]:
+    """Every split of one object (JSON-ready). ``learned(object, train, test, config, wanted)``
+    returns the fitted learned conditions of a split; ``progress`` is called after each split."""
+    tic = time.perf_counter()
+    physics = hidden_physics(object_name, config.seed)
+    episodes = collect_lifts(object_name, config.episodes, config.seed, physics="hidden")
+    collect_s = time.perf_counter() - tic
+    log(f"{object_name}: {len(episodes)} lifts in {collect_s:.1f} s (hidden physics {physics})")
+    probe = LinkPenetrationProbe(object_name)
+    physics_cache: dict = {}
+    splits: list[dict[str, Any]] = []
+    timings = {"collect_s": collect_s, "fit_s": 0.0, "predict_s": {}}
+    snapshot: dict[str, Any] = {}
+    for index in config.split_indices:
+        test = episodes[index]
+        train = [e for i, e in enumerate(episodes) if i != index]
+        t0 = time.perf_counter()
+        predictors = _references(object_name, train, test, config, physics_cache)
+        wanted = set(config.conditions) & set(LEARNED)
+        if wanted and learned is not None:
+            predictors.update(learned(object_name, train, test, config, wanted))
+        timings["fit_s"] += time.perf_counter() - t0
+        row: dict[str, Any] = {"test_index": index, "test_seed": test.trajectory.seed,
+                               "conditions": {}}  # fmt: skip
+        for name in config.conditions:
+            if name not in predictors:
+                continue
+            t1 = time.perf_counter()
+            traj = test.trajectory
+            pred = predictors[name].rollout(traj.tracked_object_pose[:2], traj.finger_pose)
+            timings["predict_s"][name] = timings["predict_s"].get(name, 0.0) + (
+                time.perf_counter() - t1
+            )
+            score = _score(test, pred, probe)
+            if name in PHYSICS:
+                score["held_s"] = predictors[name].held_seconds
+            row["conditions"][name] = score
+            if index == config.split_indices[0]:
+                snapshot[name] = pred[_snapshot_frame(test)].tolist()
+        row["held_s_true"] = held_seconds(test.link_contacts, DT)
+        splits.append(row)
+        if progress is not None:
+            progress()
+        log(f"{object_name} split {index}: " + ", ".join(
+            f"{n} {s['final_pos_mm']:.0f} mm" for n, s in row["conditions"].items()
+        ))  # fmt: skip
+    first = episodes[config.split_indices[0]]
+    result: dict[str, Any] = {
+        "hidden_physics": physics,
+        "splits": [
+            {
+                **{k: v for k, v in s.items() if k != "conditions"},
+                "conditions": {
+                    c: {m: v for m, v in d.items() if m != "pos_mm_curve"}
+                    for c, d in s["conditions"].items()
+                },
+            }
+            for s in splits
+        ],  # fmt: skip
+        "conditions": _summaries(splits, config.conditions),
+        "curves": _curves(splits, config.conditions),
+        "timings_s": timings,
+        "snapshot": {
+            "test_index": config.split_indices[0],
+            "frame": _snapshot_frame(first),
+            "true": first.trajectory.object_pose[_snapshot_frame(first)].tolist(),
+            "links": first.trajectory.finger_pose[_snapshot_frame(first)].tolist(),
+            "link_spheres": first.link_spheres.tolist(),
+            "points": first.scan.points.tolist(),
+            "predicted": snapshot,
+        },
+    }
+    if "physics_tuned" in config.conditions:
+        result["physics_tuned_params"] = {
+            str(k): v.physics for k, v in physics_cache.items() if k != "default"
+        }
+    return result
+
+
+def _snapshot_frame(episode: LiftEpisode) -> int:
+    """The frame Fig. 9 shows: the end of the hold, the object still in the hand, ~10 s in."""
+    from kopt_gym.envs.lift.reference import PHASES
+
+    end = episode.reference.phase_ends[PHASES.index("hold")]
+    return min(int(round(end / DT)), len(episode.trajectory) - 1)
+
+
+def _summaries(splits: list[dict], conditions: tuple[str, ...]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name in conditions:
+        rows = [s["conditions"][name] for s in splits if name in s["conditions"]]
+        if not rows:
+            continue
+        summary: dict[str, Any] = {}
+        for key in (*METRICS, "penetration_max_mm", "penetration_p95_mm"):
+            values = np.array([r[key] for r in rows], dtype=float)
+            median, low, high = stats.median_ci(values)
+            summary[key] = median
+            summary[f"{key}_ci"] = [low, high]
+        summary["penetration_max_mm_all"] = float(max(r["penetration_max_mm"] for r in rows))
+        if name in PHYSICS:
+            summary["held_s"] = float(np.median([r["held_s"] for r in rows]))
+            summary["held_s_min"] = float(min(r["held_s"] for r in rows))
+        else:
+            summary["held_s"] = None
+        summary["n_splits"] = len(rows)
+        out[name] = summary
+    return out
+
+
+def _curves(splits: list[dict], conditions: tuple[str, ...]) -> dict[str, list[float]]:
+    """Median over splits of the position error (mm) at every frame."""
+    out = {}
+    for name in conditions:
+        curves = [s["conditions"][name]["pos_mm_curve"] for s in splits if name in s["conditions"]]
+        if curves:
+            n = min(len(c) for c in curves)
+            out[name] = np.median([c[:n] for c in curves], axis=0).tolist()
+    return out
+
+
+def paired(result: dict[str, Any], a: str, b: str, key: str = "mean_err") -> dict[str, float]:
+    """Paired tests of ``a`` vs ``b`` over the object's splits (b - a < 0: b better)."""
+    x = [s["conditions"][a][key] for s in result["splits"]]
+    y = [s["conditions"][b][key] for s in result["splits"]]
+    return stats.paired_tests(x, y)
+
+
+def goals(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """The issue's four goals, each ``{"goal", "met", "detail"}``, from :func:`run_object`
+    results keyed by object."""
+    out: list[dict[str, Any]] = []
+    staple = results.get("stapler")
+
+    def learned_in(result):
+        return [c for c in LEARNED if c in result["conditions"]]
+
+    if staple and learned_in(staple) and {"constant", "rigid_grasp"} <= set(staple["conditions"]):
+        cond = staple["conditions"]
+        best = min(learned_in(staple), key=lambda c: cond[c]["mean_err"])
+        refs = {r: cond[r]["mean_err"] for r in ("constant", "rigid_grasp")}
+        tests = {r: paired(staple, r, best) for r in refs}
+        met = all(cond[best]["mean_err"] < v for v in refs.values())
+        out.append({
+            "goal": "best learned beats constant and rigid_grasp on the stapler (median eq. 10)",
+            "met": met,
+            "detail": f"{best} {cond[best]['mean_err']:.3f} vs constant {refs['constant']:.3f} "
+                      f"(Wilcoxon p {tests['constant']['wilcoxon_p']:.2g}), rigid_grasp "
+                      f"{refs['rigid_grasp']:.3f} (p {tests['rigid_grasp']['wilcoxon_p']:.2g})",
+        })  # fmt: skip
+    for a, b in (("kde", "kde_opt"), ("kde_clean", "kde_clean_opt"), ("kde", "kde_clean_opt")):
+        rows = []
+        for obj, result in results.items():
+            if {a, b} <= set(result["conditions"]):
+                t = paired(result, a, b)
+                rows.append((obj, t))
+        if rows:
+            met = all(t["median_difference"] < 0 and t["wilcoxon_p"] < 0.05 for _, t in rows)
+            out.append({
+                "goal": f"optimisation lowers the error: {a} -> {b} (paired Wilcoxon, 12 splits)",
+                "met": met,
+                "detail": "; ".join(
+                    f"{o} median diff {t['median_difference']:+.3f}, lower in "
+                    f"{100 * t['share_lower']:.0f}%, p {t['wilcoxon_p']:.2g}" for o, t in rows
+                ),
+            })  # fmt: skip
+    final = []
+    for obj, result in results.items():
+        learned = learned_in(result)
+        if learned:
+            best = min(learned, key=lambda c: result["conditions"][c]["mean_err"])
+            final.append((obj, best, result["conditions"][best]["final_pos_mm"]))
+    if final:
+        out.append({
+            "goal": "final position error <= 20 mm after 15 s, best learned (median over splits)",
+            "met": all(v <= 20.0 for _, _, v in final),
+            "detail": "; ".join(f"{o} {c} {v:.1f} mm" for o, c, v in final),
+        })  # fmt: skip
+    pen = []
+    for obj, result in results.items():
+        for c in OPTIMISED:
+            if c in result["conditions"]:
+                pen.append((obj, c, result["conditions"][c]["penetration_max_mm_all"]))
+    if pen:
+        out.append({
+            "goal": "no finger-object penetration deeper than 2 mm in optimised predictions",
+            "met": all(v <= 2.0 for _, _, v in pen),
+            "detail": "; ".join(f"{o} {c} max {v:.2f} mm" for o, c, v in pen),
+        })  # fmt: skip
+    return out
+
+
+def plot_final_clouds(result: dict[str, Any], condition: str, path, title: str = "") -> Any:
+    """Fig. 9: the scanned cloud at the predicted pose (green) and at the true one (red), with
+    the finger links' spheres (red), at the end of the hold of the result's snapshot split."""
+    from kopt_gym import geometry
+    from kopt_gym.plotting import plt, save_figure
+
+    snap = result["snapshot"]
+    points = np.asarray(snap["points"])
+    true = geometry.transform_points(np.asarray(snap["true"]), points)
+    pred = geometry.transform_points(np.asarray(snap["predicted"][condition]), points)
+    links = np.asarray(snap["links"])
+    spheres = np.asarray(snap["link_spheres"])
+    fig = plt.figure(figsize=(6, 5))
+    ax = fig.add_subplot(projection="3d")
+    ax.scatter(*true.T, s=2, color="tab:red", alpha=0.5, label="true (reference)")
+    ax.scatter(*pred.T, s=2, color="tab:green", alpha=0.5, label=f"predicted ({condition})")
+    for k in range(len(links)):
+        centres = geometry.transform_points(links[k], spheres[k, :, :3])
+        ax.scatter(*centres.T, s=60, color="red", edgecolors="k", depthshade=False)
+    ax.scatter([], [], s=60, color="red", edgecolors="k", label="finger links")
+    both = np.vstack([true, pred])
+    mid, half = both.mean(0), (both.max(0) - both.min(0)).max() / 2 + 0.02
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.legend(fontsize=7, loc="upper left")
+    when = snap["frame"] * DT
+    ax.set_title(f"{title} at t = {when:.1f} s (end of the hold), split {snap['test_index']}",
+                 fontsize=9)  # fmt: skip
+    return save_figure(fig, path)
+
+
+def plot_error_curves(results: dict[str, dict[str, Any]], path) -> Any:
+    """Median (over splits) position error (mm) vs time (s), one panel per object."""
+    from kopt_gym.plotting import plt, save_figure
+
+    fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 3.8), squeeze=False)
+    for ax, (obj, result) in zip(axes[0], results.items(), strict=True):
+        for name, curve in result["curves"].items():
+            t = np.arange(len(curve)) * DT
+            style = "-" if name in LEARNED else "--"
+            ax.plot(t, np.maximum(curve, 0.5), style, lw=1.2, label=name)
+        ax.set_title(obj)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel("position error (mm), median over splits")
+        ax.set_yscale("log")
+        ax.set_ylim(bottom=0.5)
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def _checker_and_links(test: LiftEpisode, config: LiftBenchConfig):
+    """The collision checker on the test lift's scanned cloud (the object model acquired before
+    that grasp) and the hand's link spheres."""
+    checker = CollisionChecker(test.scan.points, hand.FINGER_RADIUS, TABLE_HEIGHT,
+                               contact_margin=config.contact_margin)  # fmt: skip
+    return checker, LinkSpheres(test.link_spheres)
+
+
+def _optimizer(checker, links, config: LiftBenchConfig, height_term: bool):
+    kinematic = KinematicConfig(height_term=height_term, tolerance=config.optimizer_tolerance)
+    return KinematicOptimizer(checker, kinematic, rng=config.seed, links=links)
+
+
+def _cleaned(episode: LiftEpisode, config: LiftBenchConfig, cache: dict) -> np.ndarray:
+    """The lift's tracked poses cleaned by eq. (9) (height term off) against the links, on the
+    cloud scanned in that lift; once per lift (cached by seed)."""
+    key = episode.trajectory.seed
+    if key not in cache:
+        checker, links = _checker_and_links(episode, config)
+        cleaner = _optimizer(checker, links, config, height_term=False)
+        cache[key] = cleaner.clean_track_links(
+            episode.trajectory.tracked_object_pose, episode.trajectory.link_poses
+        )
+    return cache[key]
+
+
+def _fixed(kde: KDEPredictor, **changes: Any) -> KDEConfig:
+    """``kde``'s configuration with its chosen window and bandwidths fixed (no selection)."""
+    return dataclasses.replace(
+        kde.config, bandwidth="fixed", bandwidth_scale=kde.scales["global"],
+        block_scales=tuple((b, v) for b, v in kde.scales.items() if b != "global"),
+        velocity_window=kde.features.window, velocity_windows=None, **changes,
+    )  # fmt: skip
+
+
+_CLEAN_CACHE: dict = {}
+
+
+def learned_predictors(
+    object_name: str,
+    train: list[LiftEpisode],
+    test: LiftEpisode,
+    config: LiftBenchConfig,
+    wanted: set,
+    clean_cache: dict | None = None,
+) -> dict[str, MotionPredictor]:
+    """The learned conditions of one split (see the module docstring), fitted on ``train``.
+
+    The KDE's free/collision switch and the optimiser use the test lift's scanned cloud and the
+    links' spheres; training tracks are cleaned against each training lift's own scan (once per
+    lift, ``clean_cache``). ``kde_clean`` keeps ``kde``'s window and bandwidths, so the
+    conditions differ only in the treatment (as the push benchmark).
+    """
+    cache = _CLEAN_CACHE.setdefault((object_name, config.seed), {}) if clean_cache is None else (
+        clean_cache)  # fmt: skip
+    trajs = [e.trajectory for e in train]
+    checker, links = _checker_and_links(test, config)
+    labels = [_cleaned(e, config, cache) for e in train]
+    kde = KDEPredictor(object_name, config.kde, checker=checker, links=links).fit(
+        trajs, cleaned=labels
+    )
+    out: dict[str, MotionPredictor] = {"kde": kde}
+    if "kde_opt" in wanted:
+        out["kde_opt"] = kde.with_optimizer(_optimizer(checker, links, config, False))
+    if "kde_opt_height" in wanted:
+        out["kde_opt_height"] = kde.with_optimizer(_optimizer(checker, links, config, True))
+    if wanted & {"kde_clean", "kde_clean_opt"}:
+        cleaned = [dataclasses.replace(t, tracked_object_pose=c)
+                   for t, c in zip(trajs, labels, strict=True)]  # fmt: skip
+        kde_clean = KDEPredictor(object_name, _fixed(kde), checker=checker, links=links).fit(
+            cleaned, cleaned=labels
+        )
+        out["kde_clean"] = kde_clean
+        out["kde_clean_opt"] = kde_clean.with_optimizer(_optimizer(checker, links, config, False))
+    return out
+
+
+def lag_sweep(object_name: str, config: LiftBenchConfig, log=print) -> list[dict[str, float]]:
+    """The paper's latency vs the KDE's bandwidth: ``kde`` with its chosen bandwidths scaled by
+    each of ``config.lag_scales``, on the first ``config.lag_splits`` splits; per scale the
+    median lag (s), eq. (10) error and final position error (mm)."""
+    episodes = collect_lifts(object_name, config.episodes, config.seed, physics="hidden")
+    probe = LinkPenetrationProbe(object_name)
+    cache = _CLEAN_CACHE.setdefault((object_name, config.seed), {})
+    rows = {scale: [] for scale in config.lag_scales}
+    for index in config.split_indices[: config.lag_splits]:
+        test = episodes[index]
+        train = [e for i, e in enumerate(episodes) if i != index]
+        trajs = [e.trajectory for e in train]
+        checker, links = _checker_and_links(test, config)
+        labels = [_cleaned(e, config, cache) for e in train]
+        base = KDEPredictor(object_name, config.kde, checker=checker, links=links).fit(
+            trajs, cleaned=labels
+        )
+        for scale in config.lag_scales:
+            fixed = _fixed(base)
+            scaled = dataclasses.replace(fixed, bandwidth_scale=fixed.bandwidth_scale * scale)
+            kde = KDEPredictor(object_name, scaled, checker=checker, links=links).fit(
+                trajs, cleaned=labels
+            )
+            traj = test.trajectory
+            pred = kde.rollout(traj.tracked_object_pose[:2], traj.finger_pose)
+            rows[scale].append(_score(test, pred, probe))
+        log(f"{object_name} lag sweep split {index}: " + ", ".join(
+            f"x{s:g} {rows[s][-1]['lag_s']:+.2f} s" for s in config.lag_scales))  # fmt: skip
+    return [
+        {
+            "scale": float(scale),
+            "lag_s": float(np.median([r["lag_s"] for r in rs])),
+            "mean_err": float(np.median([r["mean_err"] for r in rs])),
+            "final_pos_mm": float(np.median([r["final_pos_mm"] for r in rs])),
+            "splits": len(rs),
+        }
+        for scale, rs in rows.items()
+        if rs
+    ]

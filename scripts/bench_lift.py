@@ -1,0 +1,199 @@
+"""The lift benchmark: the paper's multi-contact experiment (sec. V, Fig. 9) on all 12 splits.
+
+Per object (stapler, box, bottle): 12 lifts of the scripted policy on MultiContactLift-v0, each
+with its own randomised reference, the object's physics hidden; train on 11, predict the 12th
+open loop over 15 s from the tracked start and the recorded finger links, for every split. The
+conditions, metrics and goals are in :mod:`predictors.lift_benchmark`. Prints markdown tables
+and the goals (met / NOT met, with the numbers), writes JSON (``--json``) and figures (Fig. 9
+clouds, error vs time) under ``--out``. Each object's result is saved when done, so a rerun
+with the same settings resumes (``--fresh`` starts over).
+
+Examples:
+    python scripts/bench_lift.py                 # default run: 3 objects x 12 splits
+    python scripts/bench_lift.py --quick --json runs/bench_lift_quick.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from kopt_gym.io import atomic_path, to_jsonable
+from predictors.kde import KDEConfig
+from predictors.lift_benchmark import (
+    CONDITIONS,
+    LEARNED,
+    PHYSICS,
+    LiftBenchConfig,
+    goals,
+    lag_sweep,
+    learned_predictors,
+    paired,
+    plot_error_curves,
+    plot_final_clouds,
+    run_object,
+)
+
+SCHEMA_KEYS = ("final_pos_mm", "final_rot_deg", "mean_err", "lag_s", "penetration_mm", "held_s")
+
+
+def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
+    kwargs = {"seed": args.seed}
+    if args.objects:
+        kwargs["objects"] = tuple(args.objects)
+    if args.conditions:
+        kwargs["conditions"] = tuple(args.conditions)
+    if args.quick:  # the stapler, 3 splits, bandwidths fixed (no selection): about 3 CPU min
+        kwargs.update(splits=(0, 4, 8), physics_tune_evals=6, physics_tune_trajectories=2,
+                      lag_scales=(0.5, 2.0), lag_splits=1,
+                      kde=KDEConfig(bandwidth="fixed", bandwidth_scale=1.0))  # fmt: skip
+        kwargs.setdefault("objects", ("stapler",))
+    return LiftBenchConfig(**kwargs)
+
+
+def _save_json(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, suffix=".json") as tmp:
+        tmp.write_text(json.dumps(to_jsonable(data), indent=1))
+
+
+def _fmt(summary: dict, key: str, digits: int) -> str:
+    value = summary.get(key)
+    if value is None:
+        return "-"
+    ci = summary.get(f"{key}_ci")
+    text = f"{value:.{digits}f}"
+    return f"{text} [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]" if ci else text
+
+
+def tables(results: dict, config: LiftBenchConfig) -> str:
+    lines = []
+    for obj, result in results.items():
+        n = len(result["splits"])
+        held_true = sorted(s["held_s_true"] for s in result["splits"])
+        lines += [
+            f"### {obj} ({n} splits, seed {config.seed}; hidden physics "
+            f"mass {result['hidden_physics']['mass']:.3f} kg, friction "
+            f"{result['hidden_physics']['friction']:.2f}; recorded grasps held "
+            f"{held_true[len(held_true) // 2]:.1f} s median)",
+            "",
+            "| condition | final pos mm [95% CI] | final rot deg | eq. (10) vs true | vs tracked "
+            "| lag s | penetration mm median / max | held s (min) |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for name, s in result["conditions"].items():
+            held = "-" if s["held_s"] is None else f"{s['held_s']:.1f} ({s['held_s_min']:.1f})"
+            lines.append(
+                f"| {name} | {_fmt(s, 'final_pos_mm', 1)} | {s['final_rot_deg']:.1f} | "
+                f"{_fmt(s, 'mean_err', 3)} | {s['err_track']:.3f} | {s['lag_s']:+.2f} | "
+                f"{s['penetration_mm']:.2f} / {s['penetration_max_mm_all']:.2f} | {held} |"
+            )
+        lines.append("")
+        pairs = [(a, b) for a, b in (("kde", "kde_opt"), ("kde_opt", "kde_opt_height"),
+                                     ("kde", "kde_clean"), ("kde_clean", "kde_clean_opt"),
+                                     ("kde", "kde_clean_opt"), ("rigid_grasp", "kde_opt"),
+                                     ("physics_tuned", "kde_opt"))
+                 if a in result["conditions"] and b in result["conditions"]]  # fmt: skip
+        if pairs:
+            lines += ["| A vs B (eq. 10 vs true) | median B - A | B lower | p Wilcoxon |",
+                      "|---|---|---|---|"]  # fmt: skip
+            for a, b in pairs:
+                t = paired(result, a, b)
+                share = 100 * t["share_lower"]
+                lines.append(f"| {a} vs {b} | {t['median_difference']:+.3f} | {share:.0f}% | "
+                             f"{t['wilcoxon_p']:.2g} |")  # fmt: skip
+            lines.append("")
+        if "lag_vs_bandwidth" in result:
+            lines += ["| KDE bandwidth x | lag s (median) | eq. (10) vs true | final pos mm |",
+                      "|---|---|---|---|"]  # fmt: skip
+            for row in result["lag_vs_bandwidth"]:
+                lines.append(f"| {row['scale']:g} | {row['lag_s']:+.2f} | {row['mean_err']:.3f} "
+                             f"| {row['final_pos_mm']:.1f} |")  # fmt: skip
+            lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="the stapler (or --objects), 3 splits, fixed bandwidths",
+    )
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, default=None, help="write the results here")
+    parser.add_argument("--out", type=Path, default=Path("runs/bench_lift"))
+    parser.add_argument("--objects", nargs="+", default=None)
+    parser.add_argument("--conditions", nargs="+", default=None, choices=CONDITIONS)
+    parser.add_argument("--fresh", action="store_true", help="ignore saved per-object results")
+    args = parser.parse_args(argv)
+    config = config_from_args(args)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    out = args.out / (f"seed{config.seed}" + ("_quick" if args.quick else ""))
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
+    results: dict = {}
+    bar = tqdm(total=len(config.objects) * len(config.split_indices), desc="lift splits")
+    for obj in config.objects:
+        cache = out / f"{obj}.json"
+        key = to_jsonable(dataclasses.asdict(config))
+        if cache.exists() and not args.fresh:
+            saved = json.loads(cache.read_text())
+            if saved.get("config") == key:
+                results[obj] = saved["result"]
+                bar.update(len(config.split_indices))
+                continue
+        result = run_object(obj, config, learned=learned_predictors, log=tqdm.write,
+                            progress=bar.update)  # fmt: skip
+        if obj in config.lag_objects and "kde" in config.conditions:
+            result["lag_vs_bandwidth"] = lag_sweep(obj, config, log=tqdm.write)
+        results[obj] = to_jsonable(result)
+        _save_json(cache, {"config": key, "result": results[obj]})
+    bar.close()
+    wall = time.perf_counter() - t0
+    goal_rows = goals(results)
+    report = {
+        "objects": {
+            obj: {
+                "splits": r["splits"],
+                "conditions": r["conditions"],  # every SCHEMA_KEYS entry and more
+                **{k: v for k, v in r.items() if k not in ("splits", "conditions")},
+            }
+            for obj, r in results.items()
+        },
+        "goals": goal_rows,
+        "config": to_jsonable(dataclasses.asdict(config)),
+        "quick": args.quick,
+        "wall_s": wall,
+        "load_average": [load0, os.getloadavg()[0]],
+    }
+    load1 = os.getloadavg()[0]
+    print(f"## Lift benchmark (seed {config.seed}{', --quick' if args.quick else ''}; "
+          f"{wall / 60:.1f} min, load average {load0:.1f} -> {load1:.1f})\n")  # fmt: skip
+    print(tables(results, config))
+    print("## Goals\n")
+    for g in goal_rows:
+        print(f"- **{'met' if g['met'] else 'NOT met'}**: {g['goal']}: {g['detail']}")
+    figures = out / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    plot_error_curves(results, figures / "error_vs_time.png")
+    for obj, result in results.items():
+        learned = [c for c in LEARNED if c in result["conditions"]]
+        others = [c for c in result["conditions"] if c not in PHYSICS]
+        best = min(learned or others, key=lambda c: result["conditions"][c]["mean_err"])
+        plot_final_clouds(result, best, figures / f"final_{obj}.png",
+                          f"{obj}: {best} (green) vs true (red)")  # fmt: skip
+    print(f"\nfigures: {figures}")
+    if args.json:
+        _save_json(args.json, report)
+        print(f"JSON: {args.json}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
