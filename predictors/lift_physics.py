@@ -43,7 +43,7 @@ from kopt_gym.envs.lift.objects import check_object
 from kopt_gym.envs.lift.scene import SceneIndex, link_contacts, load_model
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.metrics import pose_l1_error
-from predictors.base import MotionPredictor, as_trajectories
+from predictors.base import MotionPredictor, as_link_poses, as_trajectories
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 
 __all__ = ["LiftPhysicsPredictor", "LiftTuning", "held_seconds", "PARAM_NAMES"]
@@ -88,6 +88,8 @@ class LiftPhysicsPredictor(MotionPredictor):
         physics: starting (or, untuned, fixed) ``{"mass": kg, "friction": mu}``.
         progress: tqdm bar while tuning.
     """
+
+    n_links = hand.N_LINKS
 
     def __init__(
         self,
@@ -208,12 +210,7 @@ class LiftPhysicsPredictor(MotionPredictor):
         """Object at rest at ``object_start[1]`` (2, 7); hand at the links ``finger_start[1]``
         ``(2, K, 7)``, moving as from frame 0."""
         self._require_fitted()
-        start = np.asarray(object_start, dtype=float)
-        links = self._links(finger_start, 2, "finger_start")
-        if start.shape != (2, 7) or not np.isfinite(start).all():
-            raise InvalidArgumentError(
-                f"object_start must be finite (2, 7) poses at frames 0 and 1, got {start.shape}"
-            )
+        start, links = self._check_start(object_start, finger_start, min_history=None)
         self._apply()
         model, data, idx = self.model, self.data, self.index
         mujoco.mj_resetData(model, data)
@@ -236,7 +233,7 @@ class LiftPhysicsPredictor(MotionPredictor):
         self._require_fitted()
         if not self._started:
             raise InvalidArgumentError("call reset(object_start, finger_start) before predict")
-        links = self._links(np.asarray(finger_next, dtype=float)[None], 1, "finger_next")[0]
+        links = self._check_next(finger_next)
         model, data, idx = self.model, self.data, self.index
         target = self._hand_frame(self._frame.copy(), links)
         start = self._frame
@@ -259,7 +256,7 @@ class LiftPhysicsPredictor(MotionPredictor):
     def rollout(self, object_start: np.ndarray, finger_poses: np.ndarray) -> np.ndarray:
         """``(T, 7)`` object poses for links ``(T, K, 7)``; sets :attr:`held_seconds`."""
         self._require_fitted()
-        links = self._links(finger_poses, None, "finger_poses")
+        links = as_link_poses(finger_poses, "finger_poses", frames="T", n_links=self.n_links)
         self.reset(object_start, links[:2])
         out = np.empty((len(links), 7))
         out[:2] = object_start
@@ -361,27 +358,6 @@ class LiftPhysicsPredictor(MotionPredictor):
         return predictor
 
     # ------------------------------------------------------------------ internals
-    def _links(self, value, frames: int | None, name: str) -> np.ndarray:
-        links = np.asarray(value, dtype=float)
-        k = hand.N_LINKS
-        ok = (
-            links.ndim == 3
-            and links.shape[1:] == (k, 7)
-            and (len(links) == frames if frames is not None else len(links) >= 2)
-        )
-        if not ok:
-            want = f"({frames}, {k}, 7)" if frames is not None else f"(T, {k}, 7) with T >= 2"
-            if frames == 1:
-                want = f"({k}, 7)"
-            raise InvalidArgumentError(
-                f"{name} must be {want} link poses (thumb, first, middle), got {links.shape[-3:]}"
-                if links.ndim >= 1
-                else f"{name} must be link poses"
-            )
-        if not np.isfinite(links).all():
-            raise InvalidArgumentError(f"{name} must be finite")
-        return links
-
     def _hand_frame(self, qpos: np.ndarray, links: np.ndarray) -> np.ndarray:
         """``qpos`` with the hand's joints set to the state of ``links`` ``(K, 7)``."""
         palm, angles = hand.hand_state_from_links(links)

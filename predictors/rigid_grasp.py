@@ -24,7 +24,7 @@ from kopt_gym import geometry
 from kopt_gym.dataset import Trajectory, TrajectoryDataset
 from kopt_gym.envs.lift.hand import N_LINKS, hand_state_from_links
 from kopt_gym.errors import InvalidArgumentError
-from predictors.base import MotionPredictor, as_trajectories
+from predictors.base import MotionPredictor, as_link_poses, as_trajectories
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 
 __all__ = ["RigidGraspPredictor"]
@@ -43,6 +43,7 @@ class RigidGraspPredictor(MotionPredictor):
     """
 
     name = "rigid_grasp"
+    n_links = N_LINKS
 
     def __init__(
         self,
@@ -96,13 +97,7 @@ class RigidGraspPredictor(MotionPredictor):
 
     def reset(self, object_start: np.ndarray, finger_start: np.ndarray) -> None:
         self._require_fitted()
-        start = np.asarray(object_start, dtype=float)
-        links = np.asarray(finger_start, dtype=float)
-        if start.shape != (2, 7) or links.shape != (2, N_LINKS, 7):
-            raise InvalidArgumentError(
-                f"reset needs object_start (2, 7) and finger_start (2, {N_LINKS}, 7), got "
-                f"{start.shape} and {links.shape}"
-            )
+        start, links = self._check_start(object_start, finger_start, min_history=None)
         self._pose = geometry.normalize(start[1])
         self._in_hand = None
         self._update(links[1])
@@ -111,11 +106,7 @@ class RigidGraspPredictor(MotionPredictor):
         self._require_fitted()
         if self._pose is None:
             raise InvalidArgumentError("call reset(object_start, finger_start) before predict")
-        links = np.asarray(finger_next, dtype=float)
-        if links.shape != (N_LINKS, 7) or not np.isfinite(links).all():
-            raise InvalidArgumentError(
-                f"finger_next must be finite ({N_LINKS}, 7) link poses, got {links.shape}"
-            )
+        links = self._check_next(finger_next)
         if self._in_hand is not None:
             palm, _ = hand_state_from_links(links)
             self._pose = geometry.compose(palm, self._in_hand)
@@ -125,11 +116,7 @@ class RigidGraspPredictor(MotionPredictor):
     def rollout(self, object_start: np.ndarray, finger_poses: np.ndarray) -> np.ndarray:
         """``(T, 7)`` object poses for links ``(T, K, 7)``."""
         self._require_fitted()
-        links = np.asarray(finger_poses, dtype=float)
-        if links.ndim != 3 or links.shape[1:] != (N_LINKS, 7) or len(links) < 2:
-            raise InvalidArgumentError(
-                f"finger_poses must be (T, {N_LINKS}, 7) with T >= 2, got {links.shape}"
-            )
+        links = as_link_poses(finger_poses, "finger_poses", frames="T", n_links=self.n_links)
         self.reset(object_start, links[:2])
         out = np.empty((len(links), 7))
         out[:2] = object_start

@@ -6,7 +6,8 @@ open loop over 15 s from the tracked start and the recorded finger links, for ev
 conditions, metrics and goals are in :mod:`predictors.lift_benchmark`. Prints markdown tables
 and the goals (met / NOT met, with the numbers), writes JSON (``--json``) and figures (Fig. 9
 clouds, error vs time) under ``--out``. Each object's result is saved when done, so a rerun
-with the same settings resumes (``--fresh`` starts over).
+with the same settings resumes (``--fresh`` starts over); ``--workers`` runs the objects in
+parallel processes (default 2).
 
 Examples:
     python scripts/bench_lift.py                 # default run: 3 objects x 12 splits
@@ -16,6 +17,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import dataclasses
 import json
 import os
@@ -41,6 +43,17 @@ from predictors.lift_benchmark import (
 )
 
 SCHEMA_KEYS = ("final_pos_mm", "final_rot_deg", "mean_err", "lag_s", "penetration_mm", "held_s")
+
+
+def _run_object(obj: str, config: LiftBenchConfig, log=None, progress=None) -> tuple[dict, list]:
+    """One object's splits and lag sweep (in a worker process when ``--workers`` > 1)."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    lines: list[str] = []
+    log = log or lines.append
+    result = run_object(obj, config, learned=learned_predictors, log=log, progress=progress)
+    if obj in config.lag_objects and "kde" in config.conditions and config.lag_scales:
+        result["lag_vs_bandwidth"] = lag_sweep(obj, config, log=log)
+    return to_jsonable(result), lines
 
 
 def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
@@ -132,28 +145,42 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--objects", nargs="+", default=None)
     parser.add_argument("--conditions", nargs="+", default=None, choices=CONDITIONS)
     parser.add_argument("--fresh", action="store_true", help="ignore saved per-object results")
+    parser.add_argument(
+        "--workers", type=int, default=min(2, os.cpu_count() or 1),
+        help="processes, one object each (default: 2, or 1 on a single core)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     config = config_from_args(args)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     out = args.out / (f"seed{config.seed}" + ("_quick" if args.quick else ""))
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
     results: dict = {}
-    bar = tqdm(total=len(config.objects) * len(config.split_indices), desc="lift splits")
+    key = to_jsonable(dataclasses.asdict(config))
+    todo = []
     for obj in config.objects:
         cache = out / f"{obj}.json"
-        key = to_jsonable(dataclasses.asdict(config))
         if cache.exists() and not args.fresh:
             saved = json.loads(cache.read_text())
             if saved.get("config") == key:
                 results[obj] = saved["result"]
-                bar.update(len(config.split_indices))
                 continue
-        result = run_object(obj, config, learned=learned_predictors, log=tqdm.write,
-                            progress=bar.update)  # fmt: skip
-        if obj in config.lag_objects and "kde" in config.conditions:
-            result["lag_vs_bandwidth"] = lag_sweep(obj, config, log=tqdm.write)
-        results[obj] = to_jsonable(result)
-        _save_json(cache, {"config": key, "result": results[obj]})
+        todo.append(obj)
+    bar = tqdm(total=len(todo) * len(config.split_indices), desc="lift splits")
+    if args.workers > 1 and len(todo) > 1:  # one object per process
+        with concurrent.futures.ProcessPoolExecutor(min(args.workers, len(todo))) as pool:
+            futures = {pool.submit(_run_object, obj, config): obj for obj in todo}
+            for future in concurrent.futures.as_completed(futures):
+                obj = futures[future]
+                results[obj], lines = future.result()
+                for line in lines:
+                    tqdm.write(line)
+                _save_json(out / f"{obj}.json", {"config": key, "result": results[obj]})
+                bar.update(len(config.split_indices))
+    else:
+        for obj in todo:
+            results[obj], _ = _run_object(obj, config, log=tqdm.write, progress=bar.update)
+            _save_json(out / f"{obj}.json", {"config": key, "result": results[obj]})
+    results = {obj: results[obj] for obj in config.objects}
     bar.close()
     wall = time.perf_counter() - t0
     goal_rows = goals(results)
