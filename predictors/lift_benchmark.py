@@ -378,7 +378,7 @@ def goals(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
         if rows:
             met = all(t["median_difference"] < 0 and t["wilcoxon_p"] < 0.05 for _, t in rows)
             out.append({
-                "goal": f"optimisation lowers the error: {a} -> {b} (paired Wilcoxon, 12 splits)",
+                "goal": f"optimisation lowers the error: {a} -> {b} (paired Wilcoxon, splits)",
                 "met": met,
                 "detail": "; ".join(
                     f"{o} median diff {t['median_difference']:+.3f}, lower in "

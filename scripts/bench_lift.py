@@ -64,7 +64,7 @@ def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
         kwargs["conditions"] = tuple(args.conditions)
     if args.quick:  # the stapler, 3 splits, bandwidths fixed (no selection): about 3 CPU min
         kwargs.update(splits=(0, 4, 8), physics_tune_evals=6, physics_tune_trajectories=2,
-                      lag_scales=(0.5, 2.0), lag_splits=1,
+                      lag_scales=(0.5, 1.0, 2.0), lag_splits=1,
                       kde=KDEConfig(bandwidth="fixed", bandwidth_scale=1.0))  # fmt: skip
         kwargs.setdefault("objects", ("stapler",))
     return LiftBenchConfig(**kwargs)
