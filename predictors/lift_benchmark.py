@@ -101,11 +101,11 @@ class LiftBenchConfig:
     seed: int = 0
     splits: tuple[int, ...] | None = None
     conditions: tuple[str, ...] = CONDITIONS
-    physics_tune_trajectories: int = 3
-    physics_tune_evals: int = 12
+    physics_tune_trajectories: int = 2
+    physics_tune_evals: int = 8
     lag_scales: tuple[float, ...] = (0.5, 1.0, 2.0)
     lag_objects: tuple[str, ...] = ("stapler",)
-    lag_splits: int = 4
+    lag_splits: int = 3
     kde: KDEConfig = KDEConfig()
     contact_margin: float = 0.003  # m, checker: a link sphere this near the cloud touches it
     # m: a squeezing hand sinks ~1 mm into the object (soft contacts) and the scan's depth noise

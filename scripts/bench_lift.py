@@ -62,10 +62,13 @@ def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
         kwargs["objects"] = tuple(args.objects)
     if args.conditions:
         kwargs["conditions"] = tuple(args.conditions)
-    if args.quick:  # the stapler, 3 splits, bandwidths fixed (no selection): about 3 CPU min
+    # The KDE's own bandwidth selection (held-out rollouts of training lifts) is opt-in: it
+    # multiplies the fitting cost, and the default run must fit 15 min on 2 cores.
+    if not args.select_bandwidths:
+        kwargs["kde"] = KDEConfig(bandwidth="fixed", bandwidth_scale=1.0)
+    if args.quick:  # the stapler, 3 splits: about 2 CPU min
         kwargs.update(splits=(0, 4, 8), physics_tune_evals=6, physics_tune_trajectories=2,
-                      lag_scales=(0.5, 1.0, 2.0), lag_splits=1,
-                      kde=KDEConfig(bandwidth="fixed", bandwidth_scale=1.0))  # fmt: skip
+                      lag_scales=(0.5, 1.0, 2.0), lag_splits=1)  # fmt: skip
         kwargs.setdefault("objects", ("stapler",))
     return LiftBenchConfig(**kwargs)
 
@@ -145,6 +148,10 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--objects", nargs="+", default=None)
     parser.add_argument("--conditions", nargs="+", default=None, choices=CONDITIONS)
     parser.add_argument("--fresh", action="store_true", help="ignore saved per-object results")
+    parser.add_argument(
+        "--select-bandwidths", action="store_true",
+        help="let the KDE choose its bandwidths by held-out rollouts (slower; default: fixed)",
+    )  # fmt: skip
     parser.add_argument(
         "--workers", type=int, default=min(2, os.cpu_count() or 1),
         help="processes, one object each (default: 2, or 1 on a single core)",
