@@ -79,19 +79,14 @@ class MotionPredictor(abc.ABC):
             out[t] = self.predict(finger[t])
         return out
 
-    def _check_start(self, object_start, finger_start, min_history: int = 2):
-        """Validated :meth:`reset` arguments: ``(H, 7)`` object poses (``H >= min_history``;
-        exactly 2 if ``min_history`` is None) and ``(2, K, 7)`` link poses, K = :attr:`n_links`.
-        """
+    def _check_start(self, object_start, finger_start, history: bool = True):
+        """Validated :meth:`reset` arguments: object poses ``(H, 7)`` with ``H >= 2`` (the last
+        the current frame; exactly ``(2, 7)`` if not ``history``) and ``(2, K, 7)`` link poses,
+        K = :attr:`n_links`."""
         start = np.asarray(object_start, dtype=float)
-        exact = min_history is None
-        if (
-            start.ndim != 2
-            or start.shape[1] != 7
-            or len(start) < (min_history or 2)
-            or (exact and len(start) != 2)
-        ):
-            want = "(2, 7)" if exact else f"(H, 7) with H >= {min_history}"
+        ok = start.ndim == 2 and start.shape[1] == 7 and len(start) >= 2
+        if not ok or (not history and len(start) != 2):
+            want = "(H, 7) with H >= 2" if history else "(2, 7)"
             raise InvalidArgumentError(
                 f"object_start must be {want} object poses [qw qx qy qz x y z] (previous and "
                 f"current frame last), got shape {start.shape}"

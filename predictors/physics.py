@@ -306,7 +306,7 @@ class PhysicsPredictor(MotionPredictor):
         (linear velocity in the world frame, angular in the body frame, over 1/30 s) and the
         finger, with its servo target, at ``finger_start[1]``."""
         self._require_fitted()
-        obj, fin = self._check_start(object_start, finger_start, min_history=None)
+        obj, fin = self._check_start(object_start, finger_start, history=False)
         fin = fin[:, 0]  # (2, 7): the push scene has one finger (n_links = 1)
         for quat in obj[:, :4]:
             _norm(quat)
