@@ -342,6 +342,25 @@ def test_three_link_kde_fits_and_predicts_the_lift(lift_kde, lifts):
     assert np.abs(predicted[:30, 6] - test.object_pose[:30, 6]).max() < 0.005
 
 
+def test_bandwidth_selection_sweeps_a_block_per_link(box_checker):
+    """The held-out-rollout selection of the push KDE, generalised: each link's finger and
+    finger-motion block is a coordinate of the sweep. Measured: it picks the global scale 0.35
+    (of 0.35, 0.7) and the held-out lift ends 0.2 mm from the true height."""
+    lifts = synthetic_lifts(box_checker, n=7)
+    config = KDEConfig(labels="tracked", bandwidth_grid=(0.35, 0.7), velocity_windows=(1, 4),
+                       selection_pushes=1, selection_horizon=60)  # fmt: skip
+    predictor = KDEPredictor("box", config, checker=box_checker, links=LinkSpheres(SPHERES))
+    predictor.fit(lifts[:6])
+    tried = predictor.selection["tried"]
+    assert set(predictor.scales) <= {"global", *predictor.features.blocks}
+    for block in ("finger_2", "finger_motion_1"):
+        assert any(f"{block}=2," in key or f"{block}=0.5," in key for key in tried), block
+    test = lifts[6]
+    predicted = predictor.rollout(test.tracked_object_pose[:2], test.finger_pose)
+    lifted = test.object_pose[-1, 6] - test.object_pose[0, 6]
+    assert abs(predicted[-1, 6] - test.object_pose[-1, 6]) < 0.25 * lifted
+
+
 def test_kde_switches_to_the_collision_model_when_any_link_sphere_touches(lift_kde, lifts):
     test = lifts[4]
     spheres = LinkSpheres(SPHERES)
