@@ -597,7 +597,8 @@ class KDEPredictor(MotionPredictor):
         self.links = links
         self.clean_config = clean_config
         self.optimizer = optimizer
-        self.n_links = 1 if links is None else links.n_links
+        radius = np.asarray(self.checker.finger_radius)  # one radius, or one per finger
+        self.n_links = links.n_links if links is not None else max(1, radius.size)
         self.features = self._new_features()
         self.free: ConditionalKDE | None = None
         self.collision: ConditionalKDE | None = None
@@ -643,7 +644,9 @@ class KDEPredictor(MotionPredictor):
         self.n_links = int(n_links)
         radii = (np.broadcast_to(radius, (n_links,)) if self.links is None else
                  self.links.radii)  # fmt: skip
-        self._sphere_radii = None if self.links is None else np.tile(radii, 2)  # now, next
+        # radii of the spheres now and after the next move (None: the checker's one radius)
+        one_radius = self.links is None and radius.ndim == 0
+        self._sphere_radii = None if one_radius else np.tile(radii, 2)
         self._contact_distance = np.tile(radii, 2) + float(self.checker.contact_margin)
         if self.optimizer is not None:
             links = getattr(self.optimizer, "links", None)

@@ -405,6 +405,19 @@ def test_k_mismatch_and_one_finger_input_to_a_three_link_model_raise(lift_kde, l
         KDEPredictor("box", checker=lift_kde.checker, links=LinkSpheres(SPHERES[:2])).fit(lifts[:2])
 
 
+def test_without_link_spheres_each_link_is_one_sphere_of_the_checker(box_checker, lifts):
+    """links=None: one sphere per link origin, radius from the checker (one, or one per link)."""
+    per_link = CollisionChecker(box_checker.surface, [R_TIP] * 3, TABLE_HEIGHT)
+    for checker in (box_checker, per_link):
+        predictor = KDEPredictor("box", KDEConfig(**FIXED), checker=checker).fit(lifts[:2])
+        assert predictor.n_links == 3 and len(predictor.collision) > 0
+    with pytest.raises(InvalidArgumentError, match="one radius per link"):
+        KDEPredictor("box", KDEConfig(**FIXED), checker=per_link).fit(
+            [Trajectory(t.finger_pose[:, :2], t.object_pose, t.tracked_object_pose, t.contact,
+                        "box") for t in lifts[:2]]
+        )  # fmt: skip
+
+
 def test_three_link_checkpoint_round_trip(lift_kde, lifts, tmp_path):
     path = lift_kde.save(tmp_path / "lift.npz")
     loaded = KDEPredictor.load(path, checker=lift_kde.checker)
