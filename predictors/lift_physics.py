@@ -210,7 +210,7 @@ class LiftPhysicsPredictor(MotionPredictor):
         """Object at rest at ``object_start[1]`` (2, 7); hand at the links ``finger_start[1]``
         ``(2, K, 7)``, moving as from frame 0."""
         self._require_fitted()
-        start, links = self._check_start(object_start, finger_start, min_history=None)
+        start, links = self._check_start(object_start, finger_start, history=False)
         self._apply()
         model, data, idx = self.model, self.data, self.index
         mujoco.mj_resetData(model, data)

@@ -97,7 +97,7 @@ class RigidGraspPredictor(MotionPredictor):
 
     def reset(self, object_start: np.ndarray, finger_start: np.ndarray) -> None:
         self._require_fitted()
-        start, links = self._check_start(object_start, finger_start, min_history=None)
+        start, links = self._check_start(object_start, finger_start, history=False)
         self._pose = geometry.normalize(start[1])
         self._in_hand = None
         self._update(links[1])
