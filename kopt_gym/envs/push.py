@@ -15,6 +15,7 @@ from gymnasium.envs.mujoco import MujocoEnv
 from kopt_gym.collision import CollisionChecker, SurfacePoints
 from kopt_gym.envs.push_worlds import build_push_model, check_world, gap_friction_factors
 from kopt_gym.envs.push_worlds import rest_height as world_rest_height
+from kopt_gym.envs.validation import check_range, validated_vector
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.paths import PUSH_ASSETS_DIR
 from kopt_gym.tracker import SimulatedTracker, TrackerNoise, resolve_tracker_noise
@@ -174,10 +175,10 @@ class PushEnv(MujocoEnv, utils.EzPickle):
             )
         _check_positive("max_displacement", max_displacement)
         _check_positive("distance_threshold", distance_threshold)
-        _check_range("mass_scale_range", mass_scale_range, low=1e-3)
-        _check_range("friction_range", friction_range, low=0.0)
-        _check_range("approach_distance", approach_distance, low=PUSH_OBJECTS[object].reach)
-        _check_range("goal_distance", goal_distance, low=0.0)
+        check_range("mass_scale_range", mass_scale_range, low=1e-3)
+        check_range("friction_range", friction_range, low=0.0)
+        check_range("approach_distance", approach_distance, low=PUSH_OBJECTS[object].reach)
+        check_range("goal_distance", goal_distance, low=0.0)
         if not (math.isfinite(com_offset_range) and com_offset_range >= 0):
             raise InvalidArgumentError("com_offset_range must be a finite distance >= 0 m")
         if not (math.isfinite(object_xy_noise) and 0 <= object_xy_noise < 0.2):
@@ -343,7 +344,7 @@ class PushEnv(MujocoEnv, utils.EzPickle):
 
         spec = self.object_spec
         if "object_pose" in options:
-            object_pose = _validated_vector("object_pose", options["object_pose"], 7)
+            object_pose = validated_vector("object_pose", options["object_pose"], 7)
             object_pose[:4] /= np.linalg.norm(object_pose[:4])
         else:
             yaw = rng.uniform(-np.pi, np.pi)
@@ -352,7 +353,7 @@ class PushEnv(MujocoEnv, utils.EzPickle):
                 [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2), *xy, TABLE_HEIGHT + spec.rest_height]
             )
         if "finger_position" in options:
-            finger = _validated_vector("finger_position", options["finger_position"], 3)
+            finger = validated_vector("finger_position", options["finger_position"], 3)
             low, high = self.finger_workspace
             if np.any(finger < low) or np.any(finger > high):
                 raise InvalidArgumentError(
@@ -372,7 +373,7 @@ class PushEnv(MujocoEnv, utils.EzPickle):
                 ]
             )
         if "goal" in options:
-            self._goal = _validated_vector("goal", options["goal"], 2)
+            self._goal = validated_vector("goal", options["goal"], 2)
         else:
             angle = rng.uniform(-np.pi, np.pi)
             distance = rng.uniform(*self.goal_distance)
@@ -493,7 +494,7 @@ class PushEnv(MujocoEnv, utils.EzPickle):
         if "friction" in physics:
             out["friction"] = _validated_scalar("physics['friction']", physics["friction"], low=0)
         if "com" in physics:
-            out["com"] = _validated_vector("physics['com']", physics["com"], 3)
+            out["com"] = validated_vector("physics['com']", physics["com"], 3)
             if np.abs(out["com"]).max() > 0.05:
                 raise InvalidArgumentError("physics['com'] offsets must be within +-0.05 m")
         return out
@@ -546,26 +547,6 @@ def make_push_checker(
 def _check_positive(name: str, value: float) -> None:
     if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
         raise InvalidArgumentError(f"{name} must be a finite number > 0, got {value!r}")
-
-
-def _check_range(name: str, value, low: float) -> None:
-    ok = (
-        isinstance(value, tuple | list)
-        and len(value) == 2
-        and all(isinstance(v, int | float) and math.isfinite(v) for v in value)
-        and low <= value[0] <= value[1]
-    )
-    if not ok:
-        raise InvalidArgumentError(
-            f"{name} must be a (low, high) pair with {low:g} <= low <= high, got {value!r}"
-        )
-
-
-def _validated_vector(name: str, value, size: int) -> np.ndarray:
-    array = np.array(value, dtype=float).reshape(-1)
-    if array.shape != (size,) or not np.isfinite(array).all():
-        raise InvalidArgumentError(f"{name} must be {size} finite numbers, got {value!r}")
-    return array
 
 
 def _validated_scalar(name: str, value, low: float) -> float:

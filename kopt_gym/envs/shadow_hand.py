@@ -11,6 +11,7 @@ import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
 
+from kopt_gym.envs.validation import validated_vector
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.paths import gymnasium_robotics_assets
 
@@ -277,7 +278,7 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
         options = self._reset_options
         qpos = self.init_qpos.copy()
         if "joint_angles" in options:
-            joints = _validated_vector("joint_angles", options["joint_angles"], 24)
+            joints = validated_vector("joint_angles", options["joint_angles"], 24)
             targets = np.clip(joints[self._actuated], self.ctrl_low, self.ctrl_high)
         else:
             noise = rng.uniform(-self.joint_noise, self.joint_noise, 20)
@@ -288,7 +289,7 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
             joints[j0] = np.minimum(joints[j1] * _COUPLING_RATIO, 1.571)
         qpos[:24] = joints
         if "object_pose" in options:
-            pose = _validated_vector("object_pose", options["object_pose"], 7)
+            pose = validated_vector("object_pose", options["object_pose"], 7)
             norm = np.linalg.norm(pose[:4])
             if norm < 1e-9:
                 raise InvalidArgumentError("object_pose must hold a non-zero quaternion")
@@ -340,10 +341,3 @@ def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out = np.empty(4)
     mujoco.mju_mulQuat(out, a, b)
     return out
-
-
-def _validated_vector(name: str, value: Any, size: int) -> np.ndarray:
-    vector = np.array(value, dtype=float).reshape(-1)
-    if vector.shape != (size,) or not np.isfinite(vector).all():
-        raise InvalidArgumentError(f"{name} must be {size} finite numbers, got {value!r}")
-    return vector

@@ -23,6 +23,7 @@ from kopt_gym.envs.lift.scene import (
     scan_viewpoints,
     scene_path,
 )
+from kopt_gym.envs.validation import check_number, check_range, is_number, validated_vector
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.scanner import DepthCamera, DepthScan, DepthScanner
 from kopt_gym.tracker import SimulatedTracker, TrackerNoise, resolve_tracker_noise
@@ -167,13 +168,13 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
             ("max_wrist_rotation", max_wrist_rotation),
             ("max_closing_offset", max_closing_offset),
         ):
-            _check_number(name, value, low=0.0)
-        _check_number("tracker_noise_scale", tracker_noise_scale, low=0.0)
-        _check_number("object_xy_noise", object_xy_noise, low=0.0)
+            check_number(name, value, low=0.0)
+        check_number("tracker_noise_scale", tracker_noise_scale, low=0.0)
+        check_number("object_xy_noise", object_xy_noise, low=0.0)
         if object_xy_noise > 0.2:
             raise InvalidArgumentError("object_xy_noise must be in [0, 0.2] m")
-        _check_range("mass_scale_range", mass_scale_range, low=1e-3)
-        _check_range("friction_range", friction_range, low=0.0)
+        check_range("mass_scale_range", mass_scale_range, low=1e-3)
+        check_range("friction_range", friction_range, low=0.0)
         if depth_camera is not None and not isinstance(depth_camera, DepthCamera):
             raise InvalidArgumentError("depth_camera must be a kopt_gym.scanner.DepthCamera")
         noise = resolve_tracker_noise(tracker_noise)
@@ -270,7 +271,7 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
         self._apply_physics(self._episode_physics(rng, options.get("physics")))
         spec = self.object_info
         if "object_pose" in options:
-            object_pose = _validated_vector("object_pose", options["object_pose"], 7)
+            object_pose = validated_vector("object_pose", options["object_pose"], 7)
             object_pose[:4] /= np.linalg.norm(object_pose[:4])
         else:
             yaw = rng.uniform(-np.pi, np.pi)
@@ -460,7 +461,7 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
         for key, low in (("mass", 1e-4), ("friction", 0.0)):
             if key in physics:
                 value = physics[key]
-                if not (_is_number(value) and value >= low):
+                if not (is_number(value) and value >= low):
                     raise InvalidArgumentError(
                         f"physics[{key!r}] must be a finite number >= {low:g}, got {value!r}"
                     )
@@ -485,32 +486,3 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
         model.geom_friction[idx.object_geoms, 0] = physics["friction"]
         mujoco.mj_setConst(model, self.data)
         self._physics = {"mass": float(physics["mass"]), "friction": float(physics["friction"])}
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, int | float | np.integer | np.floating) and math.isfinite(value)
-
-
-def _check_number(name: str, value, low: float) -> None:
-    if not (_is_number(value) and value >= low):
-        raise InvalidArgumentError(f"{name} must be a finite number >= {low:g}, got {value!r}")
-
-
-def _check_range(name: str, value, low: float) -> None:
-    ok = (
-        isinstance(value, tuple | list)
-        and len(value) == 2
-        and all(_is_number(v) for v in value)
-        and low <= value[0] <= value[1]
-    )
-    if not ok:
-        raise InvalidArgumentError(
-            f"{name} must be a (low, high) pair with {low:g} <= low <= high, got {value!r}"
-        )
-
-
-def _validated_vector(name: str, value, size: int) -> np.ndarray:
-    array = np.array(value, dtype=float).reshape(-1)
-    if array.shape != (size,) or not np.isfinite(array).all():
-        raise InvalidArgumentError(f"{name} must be {size} finite numbers, got {value!r}")
-    return array
