@@ -15,7 +15,7 @@ from gymnasium.envs.mujoco import MujocoEnv
 from kopt_gym.collision import CollisionChecker, SurfacePoints
 from kopt_gym.envs.push_worlds import build_push_model, check_world, gap_friction_factors
 from kopt_gym.envs.push_worlds import rest_height as world_rest_height
-from kopt_gym.envs.validation import check_range, validated_vector
+from kopt_gym.envs.validation import check_range, reset_options, validated_vector
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.paths import PUSH_ASSETS_DIR
 from kopt_gym.tracker import SimulatedTracker, TrackerNoise, resolve_tracker_noise
@@ -293,12 +293,7 @@ class PushEnv(MujocoEnv, utils.EzPickle):
 
     # ------------------------------------------------------------------ Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        options = dict(options or {})
-        unknown = set(options) - set(_RESET_OPTIONS)
-        if unknown:
-            raise InvalidArgumentError(
-                f"unknown reset options {sorted(unknown)}; valid options: {list(_RESET_OPTIONS)}"
-            )
+        options = reset_options(options, _RESET_OPTIONS)
         self._reset_options = options
         return super().reset(seed=seed, options=options)
 

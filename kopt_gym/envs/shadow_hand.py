@@ -11,7 +11,7 @@ import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
 
-from kopt_gym.envs.validation import validated_vector
+from kopt_gym.envs.validation import reset_options, validated_vector
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.paths import gymnasium_robotics_assets
 
@@ -237,12 +237,7 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
 
     # ------------------------------------------------------------------ Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        options = dict(options or {})
-        unknown = set(options) - set(_RESET_OPTIONS)
-        if unknown:
-            raise InvalidArgumentError(
-                f"unknown reset options {sorted(unknown)}; valid options: {list(_RESET_OPTIONS)}"
-            )
+        options = reset_options(options, _RESET_OPTIONS)
         self._reset_options = options
         return super().reset(seed=seed, options=options)
 

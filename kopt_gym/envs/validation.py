@@ -9,7 +9,7 @@ import numpy as np
 
 from kopt_gym.errors import InvalidArgumentError
 
-__all__ = ["is_number", "check_number", "check_range", "validated_vector"]
+__all__ = ["is_number", "check_number", "check_range", "validated_vector", "reset_options"]
 
 
 def is_number(value) -> bool:
@@ -45,3 +45,14 @@ def validated_vector(name: str, value, size: int) -> np.ndarray:
     if array.shape != (size,) or not np.isfinite(array).all():
         raise InvalidArgumentError(f"{name} must be {size} finite numbers, got {value!r}")
     return array
+
+
+def reset_options(options: dict | None, valid) -> dict:
+    """A copy of ``env.reset``'s ``options`` after checking every key is one of ``valid``."""
+    options = dict(options or {})
+    unknown = set(options) - set(valid)
+    if unknown:
+        raise InvalidArgumentError(
+            f"unknown reset options {sorted(unknown)}; valid options: {list(valid)}"
+        )
+    return options

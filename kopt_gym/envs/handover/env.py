@@ -23,6 +23,7 @@ from kopt_gym.envs.handover.scene import (
     build_scene,
     grip_offset,
 )
+from kopt_gym.envs.validation import reset_options
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.scanner import DepthCamera, DepthScan, DepthScanner, orbit_viewpoints
 from kopt_gym.tracker import SimulatedTracker, TrackerNoise, resolve_tracker_noise
@@ -401,12 +402,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
 
     # ------------------------------------------------------------------ Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        options = dict(options or {})
-        unknown = set(options) - set(_RESET_OPTIONS)
-        if unknown:
-            raise InvalidArgumentError(
-                f"unknown reset options {sorted(unknown)}; valid options: {list(_RESET_OPTIONS)}"
-            )
+        options = reset_options(options, _RESET_OPTIONS)
         self._reset_options = options
         return super().reset(seed=seed, options=options)
 

@@ -23,7 +23,13 @@ from kopt_gym.envs.lift.scene import (
     scan_viewpoints,
     scene_path,
 )
-from kopt_gym.envs.validation import check_number, check_range, is_number, validated_vector
+from kopt_gym.envs.validation import (
+    check_number,
+    check_range,
+    is_number,
+    reset_options,
+    validated_vector,
+)
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.scanner import DepthCamera, DepthScan, DepthScanner
 from kopt_gym.tracker import SimulatedTracker, TrackerNoise, resolve_tracker_noise
@@ -256,12 +262,7 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
 
     # ------------------------------------------------------------------ Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        options = dict(options or {})
-        unknown = set(options) - set(_RESET_OPTIONS)
-        if unknown:
-            raise InvalidArgumentError(
-                f"unknown reset options {sorted(unknown)}; valid options: {list(_RESET_OPTIONS)}"
-            )
+        options = reset_options(options, _RESET_OPTIONS)
         self._reset_options = options
         return super().reset(seed=seed, options=options)
 
