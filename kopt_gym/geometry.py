@@ -35,6 +35,7 @@ __all__ = [
     "quat_multiply",
     "rotvec_to_quat",
     "quat_to_rotvec",
+    "fit_rigid_motion",
 ]
 
 IDENTITY_POSE = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # (7,)
@@ -246,3 +247,34 @@ def quat_to_rotvec(quat: np.ndarray) -> np.ndarray:
     angle = 2.0 * np.arctan2(sin_half, q[..., :1])
     scale = np.where(sin_half > 1e-9, angle / np.where(sin_half > 1e-9, sin_half, 1.0), 2.0)
     return scale * q[..., 1:]
+
+
+def fit_rigid_motion(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """``(N, 7)`` world motions ``[qw qx qy qz x y z]`` that best carry point sets ``before``
+    onto ``after`` (both ``(N, M, 3)``, world, m) in the least-squares sense (Kabsch, by a
+    batched SVD): ``after ~ R before + t``.
+
+    With fewer than 3 points (M < 3) a rotation is not determined and the motion is the mean
+    displacement alone. Why by hand: scipy's ``Rotation.align_vectors`` fits one set per call
+    and does not translate.
+    """
+    p, q = np.asarray(before, dtype=float), np.asarray(after, dtype=float)
+    if p.ndim != 3 or p.shape != q.shape or p.shape[-1] != 3:
+        raise ValueError(
+            f"before and after must both be (N, M, 3) point sets, got {p.shape} and {q.shape}"
+        )
+    p_mean, q_mean = p.mean(axis=1), q.mean(axis=1)  # (N, 3)
+    out = np.zeros((len(p), 7))
+    out[:, 0] = 1.0
+    if p.shape[1] < 3:
+        out[:, 4:] = q_mean - p_mean
+        return out
+    cov = np.einsum("nmi,nmj->nij", p - p_mean[:, None], q - q_mean[:, None])  # (N, 3, 3)
+    u, _, vt = np.linalg.svd(cov)
+    sign = np.sign(np.linalg.det(np.einsum("nji,nkj->nik", vt, u)))  # det(V U^T)
+    d = np.ones((len(p), 3))
+    d[:, 2] = np.where(sign == 0.0, 1.0, sign)
+    rot = np.einsum("nji,nj,nkj->nik", vt, d, u)  # V diag(d) U^T
+    out[:, :4] = Rotation.from_matrix(rot).as_quat(scalar_first=True)
+    out[:, 4:] = q_mean - np.einsum("nij,nj->ni", rot, p_mean)
+    return out

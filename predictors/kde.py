@@ -118,6 +118,14 @@ class KDEConfig:
             about its axis, so a rolling cylinder is one situation, not one per roll angle).
         change: parametrisation of the motion and output blocks, ``"rotvec"`` or
             ``"quaternion"`` (paper).
+        collision_output: what the collision model predicts: ``"object"`` (paper: the object's
+            own change ``T^{O_t,O_{t+1}}``) or ``"carried"`` (the object's change relative to
+            being carried rigidly by the links: the residual after the best rigid motion of
+            every link sphere centre from ``t`` to ``t+1``, :func:`kopt_gym.geometry.
+            fit_rigid_motion`, is applied to ``O_t``; one finger: its translation). A held
+            object's residual is about zero whatever the hand does, where the object's own
+            change is a function of the links' motion that a local-constant kernel estimate
+            only averages (it lags a lifting hand); a pushed object's residual is what slips.
         velocity_window: ``k``, frames over which the previous change is averaged (paper: 1).
         velocity_windows: candidate ``k`` tried first by the bandwidth selection (with the
             global scale at 1), or None to keep ``velocity_window``. A long window averages
@@ -153,6 +161,7 @@ class KDEConfig:
     orientation: str = "gravity"
     frame: str = "heading"
     change: str = "rotvec"
+    collision_output: str = "object"
     velocity_window: int = 4
     velocity_windows: tuple[int, ...] | None = (1, 2, 4)
     labels: str = "cleaned"
@@ -181,6 +190,7 @@ class KDEConfig:
             "orientation": ("gravity", "quaternion"),
             "frame": ("heading", "object"),
             "change": ("rotvec", "quaternion"),
+            "collision_output": ("object", "carried"),
             "labels": ("cleaned", "tracked"),
             "argmax": ("mean_shift", "pso"),
             "bandwidth": ("blocks", "global", "fixed"),
@@ -704,18 +714,32 @@ class KDEPredictor(MotionPredictor):
         centres = np.concatenate([self._centres(links), self._centres(links_next)], axis=1)
         return self.checker.check(poses, centres, self._sphere_radii).finger_contact.any(axis=1)
 
+    def _carried(self, poses: np.ndarray, links: np.ndarray, links_next: np.ndarray):
+        """``(N, 7)`` object poses ``poses`` moved by the best rigid motion of the link sphere
+        centres from ``links`` to ``links_next`` ``(N, K, 7)`` (``collision_output="carried"``'s
+        base pose)."""
+        motion = geometry.fit_rigid_motion(self._centres(links), self._centres(links_next))
+        return geometry.compose(motion, poses)
+
     def _pairs(self, trajectories: Sequence[Trajectory], labels: Sequence[np.ndarray]) -> _Pairs:
         parts: list[list[np.ndarray]] = [[], [], [], []]
         truth_agree = []
         for traj, label_poses in zip(trajectories, labels, strict=True):
             links = traj.link_poses  # (T, K, 7)
-            free, coll, out = self.features.track(self._poses(traj), links[..., 4:])
+            poses = self._poses(traj)
+            free, coll, out = self.features.track(poses, links[..., 4:])
             t = np.arange(1, len(traj) - 1)
             touching = self._touching(label_poses[t], links[t], links[t + 1])
             true_touch = self._touching(traj.object_pose[t], links[t], links[t + 1])
             truth_agree.append(touching == true_touch)
+            out_coll = out
+            if self.config.collision_output == "carried":
+                base = self._carried(poses[t], links[t], links[t + 1])
+                out_coll = self.features.encode_change(base, poses[t + 1],
+                                                       self.features._frame(base)[1])  # fmt: skip
             for part, value in zip(
-                parts, (free[~touching], out[~touching], coll[touching], out[touching]), strict=True
+                parts, (free[~touching], out[~touching], coll[touching], out_coll[touching]),
+                strict=True,
             ):
                 part.append(value)
         self.label_agreement = float(np.mean(np.concatenate(truth_agree)))
@@ -923,7 +947,10 @@ class KDEPredictor(MotionPredictor):
         else:
             feature = model.mean_shift(x, self.config.mean_shift_starts,
                                        self.config.mean_shift_iterations)  # fmt: skip
-        nxt = self.features.apply(cur, feature)
+        base = cur
+        if touching and self.config.collision_output == "carried":
+            base = self._carried(cur[None], self._links[None], links_next[None])[0]
+        nxt = self.features.apply(base, feature)
         if self.optimizer is not None:
             change = geometry.pose_change(cur, nxt)
             result = self.optimizer.correct_links(nxt, links_next, predicted_change=change)

@@ -15,7 +15,10 @@ Conditions:
 ``physics_default`` the nominal lift scene, hand driven kinematically along the links
                     (:class:`predictors.lift_physics.LiftPhysicsPredictor`)
 ``physics_tuned``   the same with mass and friction fitted to training lifts
-``kde``             the K-link KDE (eq. 4 with N = 3 links) on the raw tracks
+``kde``             the K-link KDE (eq. 4 with N = 3 links) on the raw tracks; its collision
+                    model predicts the object's motion relative to being carried by the links
+                    (``KDEConfig.collision_output="carried"``)
+``kde_object``      the same predicting the object's own change (the paper's output; ablation)
 ``kde_opt``         + the kinematic optimiser (eq. 9) after every predicted step, height term
                     off (sec. IV: on for multi-finger contact the robot "loses" the object)
 ``kde_opt_height``  the same with the height term on (for comparison)
@@ -79,8 +82,9 @@ CONDITIONS = (
     "kde_opt_height",
     "kde_clean",
     "kde_clean_opt",
+    "kde_object",
 )
-LEARNED = ("kde", "kde_opt", "kde_opt_height", "kde_clean", "kde_clean_opt")
+LEARNED = ("kde", "kde_opt", "kde_opt_height", "kde_clean", "kde_clean_opt", "kde_object")
 OPTIMISED = ("kde_opt", "kde_opt_height", "kde_clean_opt")
 PHYSICS = ("physics_default", "physics_tuned")
 METRICS = ("final_pos_mm", "final_rot_deg", "mean_err", "err_track", "lag_s", "penetration_mm")
@@ -106,7 +110,7 @@ class LiftBenchConfig:
     lag_scales: tuple[float, ...] = (0.5, 1.0, 2.0)
     lag_objects: tuple[str, ...] = ("stapler",)
     lag_splits: int = 3
-    kde: KDEConfig = KDEConfig()
+    kde: KDEConfig = KDEConfig(collision_output="carried")
     contact_margin: float = 0.003  # m, checker: a link sphere this near the cloud touches it
     # m: a squeezing hand sinks ~1 mm into the object (soft contacts) and the scan's depth noise
     # is ~1.2 mm, so a held object "penetrates" the links on its cloud by up to ~2-3 mm in every
@@ -540,6 +544,10 @@ def learned_predictors(
         )
         out["kde_clean"] = kde_clean
         out["kde_clean_opt"] = kde_clean.with_optimizer(_optimizer(checker, links, config, False))
+    if "kde_object" in wanted:
+        out["kde_object"] = KDEPredictor(
+            object_name, _fixed(kde, collision_output="object"), checker=checker, links=links
+        ).fit(trajs, cleaned=labels)
     return out
 
 

@@ -65,7 +65,8 @@ def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
     # The KDE's own bandwidth selection (held-out rollouts of training lifts) is opt-in: it
     # multiplies the fitting cost, and the default run must fit 15 min on 2 cores.
     if not args.select_bandwidths:
-        kwargs["kde"] = KDEConfig(bandwidth="fixed", bandwidth_scale=1.0)
+        kwargs["kde"] = KDEConfig(bandwidth="fixed", bandwidth_scale=1.0,
+                                  collision_output="carried")  # fmt: skip
     if args.quick:  # the stapler, 3 splits: about 2 CPU min
         kwargs.update(splits=(0, 4, 8), physics_tune_evals=6, physics_tune_trajectories=2,
                       lag_scales=(0.5, 1.0, 2.0), lag_splits=1)  # fmt: skip
@@ -113,7 +114,8 @@ def tables(results: dict, config: LiftBenchConfig) -> str:
         lines.append("")
         pairs = [(a, b) for a, b in (("kde", "kde_opt"), ("kde_opt", "kde_opt_height"),
                                      ("kde", "kde_clean"), ("kde_clean", "kde_clean_opt"),
-                                     ("kde", "kde_clean_opt"), ("rigid_grasp", "kde_opt"),
+                                     ("kde", "kde_clean_opt"), ("kde_object", "kde"),
+                                     ("rigid_grasp", "kde"), ("rigid_grasp", "kde_opt"),
                                      ("physics_tuned", "kde_opt"))
                  if a in result["conditions"] and b in result["conditions"]]  # fmt: skip
         if pairs:

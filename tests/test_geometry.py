@@ -8,6 +8,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from kopt_gym import geometry
 
@@ -499,3 +500,24 @@ def test_change_vectors_round_trip():
     np.testing.assert_allclose(
         geometry.change_to_vector(geometry.vector_to_change(vectors)), vectors, atol=1e-12
     )
+
+
+def test_fit_rigid_motion_recovers_a_known_motion_and_translates_under_three_points():
+    rng = np.random.default_rng(3)
+    rot = Rotation.random(4, random_state=4)
+    shift = rng.normal(size=(4, 3))
+    before = rng.normal(size=(4, 18, 3))
+    after = np.einsum("nij,nmj->nmi", rot.as_matrix(), before) + shift[:, None]
+    motion = geometry.fit_rigid_motion(before, after)
+    np.testing.assert_allclose(geometry.rotation_error(motion, np.concatenate(
+        [rot.as_quat(scalar_first=True), shift], axis=1)), 0.0, atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(motion[:, 4:], shift, atol=1e-12)
+    # noisy points: the least-squares fit is near the truth
+    noisy = geometry.fit_rigid_motion(before, after + rng.normal(0, 1e-3, after.shape))
+    assert np.abs(noisy[:, 4:] - shift).max() < 3e-3
+    # one or two points fix no rotation: the mean displacement
+    two = geometry.fit_rigid_motion(before[:, :2], after[:, :2])
+    np.testing.assert_allclose(two[:, :4], np.tile([1.0, 0, 0, 0], (4, 1)))
+    np.testing.assert_allclose(two[:, 4:], (after[:, :2] - before[:, :2]).mean(axis=1))
+    with pytest.raises(ValueError, match=r"\(N, M, 3\)"):
+        geometry.fit_rigid_motion(before[0], after[0])

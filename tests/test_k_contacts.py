@@ -342,6 +342,24 @@ def test_three_link_kde_fits_and_predicts_the_lift(lift_kde, lifts):
     assert np.abs(predicted[:30, 6] - test.object_pose[:30, 6]).max() < 0.005
 
 
+def test_carried_output_follows_a_lifting_hand_the_object_output_lags(box_checker, lifts):
+    """``collision_output="carried"``: the collision model predicts the object's motion relative
+    to being carried by the links, so a held box rises with the hand; the paper's object-frame
+    output averages its neighbours' lifts and lags (4.9 of 9.5 cm, see above)."""
+    test = lifts[4]
+    lifted = test.object_pose[-1, 6] - test.object_pose[0, 6]
+    final = {}
+    for output in ("carried", "object"):
+        config = KDEConfig(**FIXED, velocity_windows=None, collision_output=output)
+        kde = KDEPredictor("box", config, checker=box_checker, links=LinkSpheres(SPHERES))
+        predicted = kde.fit(lifts[:4]).rollout(test.tracked_object_pose[:2], test.finger_pose)
+        final[output] = abs(predicted[-1, 6] - test.object_pose[-1, 6])
+        if output == "carried":
+            assert np.abs(predicted[:30, 6] - test.object_pose[:30, 6]).max() < 0.005
+    assert final["carried"] < 0.1 * lifted  # measured 0.51 mm of 94.5 mm (object: 47.9 mm)
+    assert final["carried"] < 0.25 * final["object"]
+
+
 def test_bandwidth_selection_sweeps_a_block_per_link(box_checker):
     """The held-out-rollout selection of the push KDE, generalised: each link's finger and
     finger-motion block is a coordinate of the sweep. Measured: it picks the global scale 0.35

@@ -47,7 +47,7 @@ def test_config_refuses_unknown_names():
 def test_a_small_end_to_end_lift_prediction_runs_in_under_a_minute():
     config = LiftBenchConfig(
         objects=("box",), episodes=4, splits=(0,), lag_scales=(),
-        conditions=("constant", "rigid_grasp", "physics_default", "kde", "kde_opt"),
+        conditions=("constant", "rigid_grasp", "physics_default", "kde", "kde_opt", "kde_object"),
     )  # fmt: skip
     cpu = time.process_time()
     result = run_object("box", config, learned=learned_predictors, log=lambda _: None)
@@ -62,5 +62,7 @@ def test_a_small_end_to_end_lift_prediction_runs_in_under_a_minute():
     # the constant prediction is off by the whole carry; the learned one follows the lift
     cond = result["conditions"]
     assert cond["kde"]["mean_err"] < cond["constant"]["mean_err"]
+    # predicting the motion relative to the carrying links beats the paper's object-frame output
+    assert cond["kde"]["mean_err"] < cond["kde_object"]["mean_err"]
     rows = goals({"box": result})
     assert any("2 mm" in g["goal"] for g in rows)
