@@ -738,7 +738,8 @@ class KDEPredictor(MotionPredictor):
                 out_coll = self.features.encode_change(base, poses[t + 1],
                                                        self.features._frame(base)[1])  # fmt: skip
             for part, value in zip(
-                parts, (free[~touching], out[~touching], coll[touching], out_coll[touching]),
+                parts,
+                (free[~touching], out[~touching], coll[touching], out_coll[touching]),
                 strict=True,
             ):
                 part.append(value)
