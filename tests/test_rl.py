@@ -112,7 +112,9 @@ def test_smoke_training_checkpoints_resumes_and_the_policy_runs(tmp_path):
     assert [r["timesteps"] for r in rows] == [200, 400]  # one log across both sessions
     assert all(0.0 <= r["success_rate"] <= 1.0 for r in rows)
     assert (run / "learning_curve.png").stat().st_size > 0
-    assert (run / "progress.csv").read_text().startswith(("rollout", "time", "train"))
+    # SB3's CSV log; its column order is whichever keys were logged first (eval or training)
+    header = (run / "progress.csv").read_text().splitlines()[0].split(",")
+    assert {"time/total_timesteps", "train/critic_loss"} <= set(header)
 
     policy = load_policy(run, exp)
     env = gym.make(exp.env_id)
