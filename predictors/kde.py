@@ -30,7 +30,10 @@ block              dims   meaning
 ``output``         7 | 6  the next change ``T^{O_t,O_{t+1}}``, in the ``motion`` parametrisation
 =================  =====  =====================================================================
 
-Free model: orientation, height, motion. Collision model: all blocks.
+Free model: orientation, height, motion. Collision model: all blocks. With
+``collision_output="carried"`` the collision model's output is the change from the object's pose
+carried rigidly by the links (the best rigid motion of their sphere centres, Kabsch) to its next
+pose, instead of ``T^{O_t,O_{t+1}}`` (see :class:`KDEConfig`).
 
 K contact links (eq. 4 with N = K fingers, e.g. the links of a hand holding an object): the
 finger and finger-motion blocks repeat per link, each with its own bandwidth scale. A link enters
