@@ -371,6 +371,11 @@ class MotionFeatures:
             return geometry.canonical(change)
         return geometry.change_to_vector(change)
 
+    def output(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``(N, 7 | 6)`` output feature of the change from poses ``a`` to ``b`` ``(N, 7)``, in
+        ``a``'s feature frame (the inverse of :meth:`apply`)."""
+        return self.encode_change(a, b, self._frame(a)[1])
+
     def apply(self, cur: np.ndarray, feature: np.ndarray) -> np.ndarray:
         """The next pose ``(7,)`` from the current one ``(7,)`` and an output feature."""
         if self.frame == "heading":
@@ -434,8 +439,7 @@ class MotionFeatures:
         t = np.arange(1, len(poses) - 1)
         earlier = poses[np.maximum(t - self.window, 0)]
         free, coll = self.inputs(earlier, poses[t], finger[t], finger[t + 1])
-        frame = self._frame(poses[t])[1]
-        out = self.encode_change(poses[t], poses[t + 1], frame)
+        out = self.output(poses[t], poses[t + 1])
         return free, coll, out
 
 
@@ -738,8 +742,7 @@ class KDEPredictor(MotionPredictor):
             out_coll = out
             if self.config.collision_output == "carried":
                 base = self._carried(poses[t], links[t], links[t + 1])
-                out_coll = self.features.encode_change(base, poses[t + 1],
-                                                       self.features._frame(base)[1])  # fmt: skip
+                out_coll = self.features.output(base, poses[t + 1])
             for part, value in zip(
                 parts,
                 (free[~touching], out[~touching], coll[touching], out_coll[touching]),

@@ -27,7 +27,6 @@ from pathlib import Path
 from tqdm.auto import tqdm
 
 from kopt_gym.io import atomic_path, to_jsonable
-from predictors.kde import KDEConfig
 from predictors.lift_benchmark import (
     CONDITIONS,
     LEARNED,
@@ -65,8 +64,8 @@ def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
     # The KDE's own bandwidth selection (held-out rollouts of training lifts) is opt-in: it
     # multiplies the fitting cost, and the default run must fit 15 min on 2 cores.
     if not args.select_bandwidths:
-        kwargs["kde"] = KDEConfig(bandwidth="fixed", bandwidth_scale=1.0,
-                                  collision_output="carried")  # fmt: skip
+        kwargs["kde"] = dataclasses.replace(LiftBenchConfig().kde, bandwidth="fixed",
+                                            bandwidth_scale=1.0)  # fmt: skip
     if args.quick:  # the stapler, 3 splits: about 2 CPU min
         kwargs.update(splits=(0, 4, 8), physics_tune_evals=6, physics_tune_trajectories=2,
                       lag_scales=(0.5, 1.0, 2.0), lag_splits=1)  # fmt: skip
