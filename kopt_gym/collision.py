@@ -30,7 +30,7 @@ from typing import NamedTuple
 
 import mujoco
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 from kopt_gym import geometry
 from kopt_gym.errors import InvalidArgumentError
@@ -734,6 +734,19 @@ class CollisionChecker:
         self.contact_margin = _non_negative(contact_margin, "contact_margin")
         self._points = surface.points
         self._sq_points = np.einsum("ki,ki->k", surface.points, surface.points)  # (K,)
+        self._tree: cKDTree | None = None  # built on the first :meth:`touching`
+
+    def _radius(self, finger_radius) -> np.ndarray:
+        """The checker's radius (None) or validated ``(N,)`` radii, m."""
+        if finger_radius is None:
+            return self.finger_radius
+        radius = _float_array(finger_radius, "finger_radius")
+        if radius.ndim != 1 or not np.all(np.isfinite(radius)) or np.any(radius < 0.0):
+            raise InvalidArgumentError(
+                f"finger_radius must be an (N,) array of finite radii >= 0 (m), got "
+                f"{finger_radius!r}"
+            )
+        return radius
 
     def _fingers(self, finger_positions, n_poses: int, radius=None) -> tuple[np.ndarray, bool]:
         arr = _float_array(finger_positions, "finger_positions")
@@ -779,15 +792,7 @@ class CollisionChecker:
             ``(3,)``), the leading ``P`` axis is dropped.
         """
         poses, single = _poses(object_poses)
-        if finger_radius is None:
-            radius = self.finger_radius
-        else:
-            radius = _float_array(finger_radius, "finger_radius")
-            if radius.ndim != 1 or not np.all(np.isfinite(radius)) or np.any(radius < 0.0):
-                raise InvalidArgumentError(
-                    f"finger_radius must be an (N,) array of finite radii >= 0 (m), got "
-                    f"{finger_radius!r}"
-                )
+        radius = self._radius(finger_radius)
         fingers, batched = self._fingers(finger_positions, len(poses), radius)
         result = self._check(poses, fingers, radius)
         if single and not batched:
@@ -812,6 +817,35 @@ class CollisionChecker:
         if not isinstance(links, LinkSpheres):
             raise InvalidArgumentError(f"links must be a LinkSpheres, got {type(links).__name__}")
         return self.check(object_poses, links.centres(link_poses), links.radii)
+
+    def touching(
+        self, object_poses: np.ndarray, finger_positions: np.ndarray, finger_radius=None
+    ) -> np.ndarray:
+        """``(P, N)`` bool: :meth:`check`'s ``finger_contact`` alone (same arguments), for the
+        many-pose queries of the KDE's free/collision switch.
+
+        A k-d tree of the surface points (scipy's ``cKDTree``, built once) finds each sphere
+        centre's nearest point in ``O(log K)``, bounded by the contact distance, instead of
+        :meth:`check`'s dense ``(P, K, N)`` distances; the flags are the same up to rounding at
+        exactly ``radius + contact_margin``.
+        """
+        poses, single = _poses(object_poses)
+        radius = self._radius(finger_radius)
+        fingers, batched = self._fingers(finger_positions, len(poses), radius)
+        n_poses = max(len(poses), len(fingers))
+        poses = np.broadcast_to(poses, (n_poses, 7))
+        fingers = np.broadcast_to(fingers, (n_poses, *fingers.shape[1:]))
+        reach = np.broadcast_to(radius, (fingers.shape[1],)) + self.contact_margin  # (N,)
+        if reach.size == 0:
+            contact = np.zeros((n_poses, 0), dtype=bool)
+            return contact[0] if single and not batched else contact
+        rot = geometry.as_rotation(poses[:, :4]).as_matrix()  # (P, 3, 3) body -> world
+        local = np.einsum("pji,pnj->pni", rot, fingers - poses[:, None, 4:])  # R^T (c - t)
+        if self._tree is None:
+            self._tree = cKDTree(self._points)
+        dist, _ = self._tree.query(local.reshape(-1, 3), distance_upper_bound=float(reach.max()))
+        contact = dist.reshape(n_poses, -1) < reach
+        return contact[0] if single and not batched else contact
 
     def _check(self, poses: np.ndarray, fingers: np.ndarray, finger_radius) -> CollisionResult:
         """:meth:`check` on validated ``(P, 7)`` poses and ``(P | 1, N, 3)`` sphere centres."""

@@ -719,7 +719,7 @@ class KDEPredictor(MotionPredictor):
         """(N,) bool: the checker sees a link sphere (now or after the links' next move)
         touching; ``links``, ``links_next`` ``(N, K, 7)``."""
         centres = np.concatenate([self._centres(links), self._centres(links_next)], axis=1)
-        return self.checker.check(poses, centres, self._sphere_radii).finger_contact.any(axis=1)
+        return self.checker.touching(poses, centres, self._sphere_radii).any(axis=1)
 
     def _carried(self, poses: np.ndarray, links: np.ndarray, links_next: np.ndarray):
         """``(N, 7)`` object poses ``poses`` moved by the best rigid motion of the link sphere

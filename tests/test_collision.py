@@ -143,6 +143,27 @@ def test_vectorised_check_equals_per_pose_loop():
             np.testing.assert_allclose(got, want[i], atol=1e-12, err_msg=name)
 
 
+def test_touching_equals_the_dense_check_contact():
+    """The k-d tree contact query (the KDE's switch) flags exactly what check() flags."""
+    rng = np.random.default_rng(5)
+    surface = SurfacePoints.from_point_cloud(rng.normal(0.0, 0.03, (500, 3)))
+    radii = rng.uniform(0.003, 0.012, 9)
+    checker = CollisionChecker(surface, radii, table_height=-0.05, contact_margin=0.003)
+    poses = _random_poses(rng, 40)
+    fingers = rng.normal(0.0, 0.06, (40, 9, 3))
+    dense = checker.check(poses, fingers).finger_contact
+    assert 0.05 < dense.mean() < 0.95  # both answers occur
+    np.testing.assert_array_equal(checker.touching(poses, fingers), dense)
+    np.testing.assert_array_equal(
+        checker.touching(poses, fingers, radii / 2),
+        checker.check(poses, fingers, radii / 2).finger_contact,
+    )
+    np.testing.assert_array_equal(checker.touching(poses[3], fingers[3]), dense[3])
+    assert checker.touching(poses, np.zeros((40, 0, 3)), np.zeros(0)).shape == (40, 0)
+    with pytest.raises(InvalidArgumentError, match="finger_radius"):
+        checker.touching(poses, fingers, -radii)
+
+
 def test_single_pose_is_squeezed_and_batch_of_one_is_not():
     checker = CollisionChecker(np.zeros((4, 3)) + [0.01, 0, 0], 0.01, table_height=0.0)
     one = checker.check(geometry.IDENTITY_POSE, np.zeros(3))
