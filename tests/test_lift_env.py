@@ -10,7 +10,13 @@ import pytest
 import kopt_gym  # noqa: F401  (registers the envs)
 from kopt_gym import geometry
 from kopt_gym.envs.lift import LIFT_OBJECTS, PHASES, LiftEnv, LiftReference, link_spheres
-from kopt_gym.envs.lift.hand import FINGER_LENGTH, FINGER_RADIUS, N_LINKS
+from kopt_gym.envs.lift.hand import (
+    FINGER_LENGTH,
+    FINGER_RADIUS,
+    N_LINKS,
+    SPHERES_PER_LINK,
+    sphere_dent,
+)
 from kopt_gym.envs.lift.scene import TABLE_HEIGHT
 from kopt_gym.errors import InvalidArgumentError
 
@@ -96,7 +102,7 @@ def test_info_has_link_poses_spheres_true_and_tracked_object_pose():
     _, info = env.reset(seed=0)
     assert info["object_pose"].shape == (7,) and info["tracked_object_pose"].shape == (7,)
     assert info["finger_pose"].shape == (N_LINKS, 7)
-    assert info["link_spheres"].shape == (N_LINKS, 6, 4)
+    assert info["link_spheres"].shape == (N_LINKS, SPHERES_PER_LINK, 4)
     assert set(info["physics"]) == {"mass", "friction"}
     # tracked pose: near the truth (a few mm), not equal to it
     gap = geometry.position_error(info["tracked_object_pose"], info["object_pose"])
@@ -120,8 +126,18 @@ def test_link_spheres_cover_the_finger_capsules():
         along = (world - centre) @ axis
         off = np.linalg.norm(world - centre - along[:, None] * axis, axis=1)
         np.testing.assert_allclose(off, 0.0, atol=1e-9)  # on the capsule's segment
-        np.testing.assert_allclose(np.sort(along), np.linspace(-1, 1, 6) * FINGER_LENGTH / 2)
+        np.testing.assert_allclose(
+            np.sort(along), np.linspace(-1, 1, SPHERES_PER_LINK) * FINGER_LENGTH / 2
+        )
     np.testing.assert_allclose(spheres[..., 3], FINGER_RADIUS)
+    # every point of the capsule's side lies within the dent of the spheres' union (the
+    # checker cannot miss a link sunk deeper than that between two sphere centres)
+    z = -np.linspace(0.0, FINGER_LENGTH, 801)
+    side = np.stack([np.full_like(z, FINGER_RADIUS), np.zeros_like(z), z], axis=1)
+    gap = np.linalg.norm(side[:, None] - spheres[0, None, :, :3], axis=2).min(axis=1)
+    dent = sphere_dent(SPHERES_PER_LINK)
+    assert dent <= 0.00025
+    assert 0.9 * dent < (gap - FINGER_RADIUS).max() <= dent + 1e-12
     with pytest.raises(InvalidArgumentError, match="spheres_per_link"):
         link_spheres(1)
 

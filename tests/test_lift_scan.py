@@ -13,6 +13,7 @@ import kopt_gym  # noqa: F401  (registers the envs)
 from kopt_gym import geometry
 from kopt_gym.envs.lift import LIFT_OBJECTS, LiftEnv
 from kopt_gym.envs.lift.scene import TABLE_HEIGHT
+from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.scanner import DepthCamera, DepthNoise
 
 ZERO = np.zeros(7, dtype=np.float32)
@@ -95,3 +96,19 @@ def test_a_scan_during_the_grasp_keeps_no_finger_points_and_same_seed_same_scan(
         assert gaps.min() > info["link_spheres"][k, 0, 3] - 1e-3
     assert scan == env.scan_object(rng=0)
     assert scan != env.scan_object(rng=1)
+
+
+def test_scan_voxel_sets_the_cloud_density_and_leaves_the_episode_unchanged():
+    coarse, fine = _make(object="box"), _make(object="box", scan_voxel=0.0025)
+    _, info_c = coarse.reset(seed=4)
+    _, info_f = fine.reset(seed=4)
+    n_coarse, n_fine = len(coarse.object_scan.points), len(fine.object_scan.points)
+    assert n_fine > 1.5 * n_coarse  # the camera's ~3.5 mm pixels bound it from above
+    # the scan draws from its own stream: the tracker and the reference see the same seed
+    np.testing.assert_array_equal(info_c["tracked_object_pose"], info_f["tracked_object_pose"])
+    np.testing.assert_array_equal(coarse.reference.wrist_poses, fine.reference.wrist_poses)
+    everything = _make(object="box", scan_voxel=0.0)
+    everything.reset(seed=4)
+    assert len(everything.object_scan.points) > n_fine
+    with pytest.raises(InvalidArgumentError, match="scan_voxel"):
+        _make(object="box", scan_voxel=-0.001)

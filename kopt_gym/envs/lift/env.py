@@ -122,8 +122,10 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
     - ``max_wrist_offset`` (0.02 m), ``max_wrist_rotation`` (0.15 rad),
       ``max_closing_offset`` (0.3 rad): the action's scales.
     - ``object_xy_noise`` (0.02 m).
-    - ``scan_on_reset`` (True), ``depth_camera`` (DepthCamera or None): the pre-grasp scan.
-    - ``spheres_per_link`` (6): spheres per finger link in :attr:`link_spheres`.
+    - ``scan_on_reset`` (True), ``depth_camera`` (DepthCamera or None), ``scan_voxel``
+      (0.005 m, 0 keeps every point): the pre-grasp scan.
+    - ``spheres_per_link`` (20): spheres per finger link in :attr:`link_spheres` (their union
+      is dented at most ``hand.sphere_dent(20)`` = 0.25 mm inside the capsule).
     - ``render_mode``, ``width``, ``height``, ``camera_name`` (``"side"``, ``"tracker"``),
       ``default_camera_config``: as in Gymnasium's MuJoCo envs.
 
@@ -161,7 +163,8 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
         object_xy_noise: float = 0.02,
         scan_on_reset: bool = True,
         depth_camera: DepthCamera | None = None,
-        spheres_per_link: int = 6,
+        scan_voxel: float = 0.005,
+        spheres_per_link: int = hand.SPHERES_PER_LINK,
         render_mode: str | None = None,
         width: int = 480,
         height: int = 480,
@@ -183,14 +186,15 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
         check_range("friction_range", friction_range, low=0.0)
         if depth_camera is not None and not isinstance(depth_camera, DepthCamera):
             raise InvalidArgumentError("depth_camera must be a kopt_gym.scanner.DepthCamera")
+        check_number("scan_voxel", scan_voxel, low=0.0)
         noise = resolve_tracker_noise(tracker_noise)
         spheres = hand.link_spheres(spheres_per_link)
 
         utils.EzPickle.__init__(
             self, object, randomize_physics, physics, mass_scale_range, friction_range,
             tracker_noise, tracker_noise_scale, max_wrist_offset, max_wrist_rotation,
-            max_closing_offset, object_xy_noise, scan_on_reset, depth_camera, spheres_per_link,
-            render_mode, width, height, camera_name, default_camera_config,
+            max_closing_offset, object_xy_noise, scan_on_reset, depth_camera, scan_voxel,
+            spheres_per_link, render_mode, width, height, camera_name, default_camera_config,
         )  # fmt: skip
         self.object_name = object
         self.randomize_physics = bool(randomize_physics)
@@ -246,6 +250,7 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
         self.tracker_noise = noise.scaled(tracker_noise_scale)
         self.tracker = SimulatedTracker(self.tracker_noise, self._dt)
         self.depth_camera = depth_camera if depth_camera is not None else DepthCamera()
+        self.scan_voxel = float(scan_voxel)
         self.scanner = DepthScanner(model, self.depth_camera, geomgroup=SCANNER_GEOMGROUP)
         self.object_scan: DepthScan | None = None
         self.reference: LiftReference | None = None
@@ -295,7 +300,10 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
         # The scan happens before the reach, with the hand out of the camera's way.
         self._set_wrist(self.reference.wrist_poses[0] + [0, 0, 0, 0, 0, 0, 1.0])
         mujoco.mj_forward(self.model, self.data)
-        self.object_scan = self.scan_object(rng) if self.scan_on_reset else None
+        # the scan's noise has its own stream, so the camera and voxel settings leave the
+        # tracker's draws (and every later one) of a seed unchanged
+        scan_rng = np.random.default_rng(rng.integers(2**63))
+        self.object_scan = self.scan_object(scan_rng) if self.scan_on_reset else None
         self._set_wrist(self.reference.wrist_poses[0])
         mujoco.mj_forward(self.model, self.data)
         self.tracker.reset(rng)
@@ -365,8 +373,8 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
     def scan_object(self, rng: np.random.Generator | int | None = None) -> DepthScan:
         """Scan the object now from the four pre-grasp viewpoints
         (:func:`~kopt_gym.envs.lift.scene.scan_viewpoints`); points with depth noise on the
-        object only (segmented by body), in its body frame (m), 5 mm voxels (as the handover
-        scan)."""
+        object only (segmented by body), in its body frame (m), downsampled to ``scan_voxel``
+        voxels (5 mm by default, as the handover scan)."""
         pose = self._object_pose()
         views = scan_viewpoints(pose, yaw_of(pose[:4]))
         mujoco.mj_kinematics(self.model, self.data)
@@ -375,7 +383,7 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
             views,
             bodies=[self.index.object_body],
             frame_pose=pose,
-            voxel=0.005,
+            voxel=self.scan_voxel or None,
             rng=rng,
         )
 

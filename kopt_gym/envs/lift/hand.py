@@ -38,6 +38,8 @@ __all__ = [
     "HINGE_POSITIONS",
     "HINGE_SIGNS",
     "hand_state_from_links",
+    "sphere_dent",
+    "SPHERES_PER_LINK",
 ]
 
 LINK_NAMES = ("thumb", "first", "middle")  # the contact links, in this order everywhere
@@ -62,10 +64,24 @@ def tip_drop(angle: float) -> float:
     return PALM_HALF_THICKNESS + FINGER_LENGTH * math.cos(angle)
 
 
-def link_spheres(spheres_per_link: int = 5) -> np.ndarray:
+# Spheres of radius r with centres s apart cover a capsule of radius r up to a dent of
+# r - sqrt(r^2 - (s/2)^2) midway between centres: 20 spheres on the 80 mm segment (s = 4.2 mm)
+# dent 0.25 mm; 6 spheres (s = 16 mm) dented 4.9 mm, and a link could sink that deep into the
+# cloud unseen by the checker and the optimiser (the probe, which measures the capsule, saw it).
+SPHERES_PER_LINK = 20
+
+
+def sphere_dent(spheres_per_link: int) -> float:
+    """Deepest gap (m) between the union of ``spheres_per_link`` link spheres and the capsule."""
+    half = FINGER_LENGTH / (spheres_per_link - 1) / 2
+    return FINGER_RADIUS - math.sqrt(max(FINGER_RADIUS**2 - half**2, 0.0))
+
+
+def link_spheres(spheres_per_link: int = SPHERES_PER_LINK) -> np.ndarray:
     """``(K, S, 4)`` ``[x y z r]`` spheres covering each finger capsule, in that link's frame (m):
-    S centres evenly spaced along the capsule's segment, radius ``FINGER_RADIUS``. The same for
-    every link (the fingers are identical); the contract's ``LinkSpheres``."""
+    S centres evenly spaced along the capsule's segment, radius ``FINGER_RADIUS`` (the union
+    lies within :func:`sphere_dent` of the capsule's surface). The same for every link (the
+    fingers are identical); the contract's ``LinkSpheres``."""
     if not (isinstance(spheres_per_link, int) and spheres_per_link >= 2):
         from kopt_gym.errors import InvalidArgumentError
 
