@@ -33,7 +33,8 @@ block              dims   meaning
 Free model: orientation, height, motion. Collision model: all blocks. With
 ``collision_output="carried"`` the collision model's output is the change from the object's pose
 carried rigidly by the links (the best rigid motion of their sphere centres, Kabsch) to its next
-pose, instead of ``T^{O_t,O_{t+1}}`` (see :class:`KDEConfig`).
+pose, instead of ``T^{O_t,O_{t+1}}``, scaled by ``residual_scale`` (chosen from
+``residual_scales`` by held-out rollouts, see :class:`KDEConfig`).
 
 K contact links (eq. 4 with N = K fingers, e.g. the links of a hand holding an object): the
 finger and finger-motion blocks repeat per link, each with its own bandwidth scale. A link enters
@@ -129,6 +130,15 @@ class KDEConfig:
             object's residual is about zero whatever the hand does, where the object's own
             change is a function of the links' motion that a local-constant kernel estimate
             only averages (it lags a lifting hand); a pushed object's residual is what slips.
+        residual_scale: ``"carried"`` only: the fraction of the collision model's predicted
+            residual that is applied (1: all of it; 0: a touched object moves rigidly with the
+            links, the KDE still switching models and predicting free motion). A kernel
+            estimate of a near-zero residual from jittering tracked labels has a small bias
+            that integrates over an open-loop rollout; shrinking it trades that bias for the
+            slips the residual does capture.
+        residual_scales: candidate ``residual_scale`` chosen in :meth:`KDEPredictor.fit` by
+            the same held-out rollouts as the bandwidths (after them, with the chosen
+            bandwidths; also when ``bandwidth="fixed"``), or None to keep ``residual_scale``.
         velocity_window: ``k``, frames over which the previous change is averaged (paper: 1).
         velocity_windows: candidate ``k`` tried first by the bandwidth selection (with the
             global scale at 1), or None to keep ``velocity_window``. A long window averages
@@ -165,6 +175,8 @@ class KDEConfig:
     frame: str = "heading"
     change: str = "rotvec"
     collision_output: str = "object"
+    residual_scale: float = 1.0
+    residual_scales: tuple[float, ...] | None = None
     velocity_window: int = 4
     velocity_windows: tuple[int, ...] | None = (1, 2, 4)
     labels: str = "cleaned"
@@ -217,6 +229,19 @@ class KDEConfig:
             not self.velocity_windows or min(self.velocity_windows) < 1
         ):
             raise InvalidArgumentError("velocity_windows must hold ints >= 1 (or be None)")
+        scales = (self.residual_scale, *(self.residual_scales or ()))
+        if not all(np.isfinite(scales)) or min(scales) < 0 or self.residual_scales == ():
+            raise InvalidArgumentError(
+                "residual_scale and residual_scales must be finite and >= 0 (residual_scales "
+                "non-empty, or None)"
+            )
+        if self.collision_output != "carried" and (
+            self.residual_scale != 1.0 or self.residual_scales is not None
+        ):
+            raise InvalidArgumentError(
+                'residual_scale(s) scale the carried residual: set collision_output="carried" '
+                "or leave residual_scale=1.0, residual_scales=None"
+            )
         if self.bandwidth_scale is not None and not self.bandwidth_scale > 0:
             raise InvalidArgumentError("bandwidth_scale must be > 0 (or None to choose it)")
         if self.neighbours is not None and self.neighbours < 1:
@@ -269,6 +294,8 @@ class KDEConfig:
         out["block_steps"] = list(self.block_steps)
         out["velocity_windows"] = None if self.velocity_windows is None else list(
             self.velocity_windows)  # fmt: skip
+        out["residual_scales"] = None if self.residual_scales is None else list(
+            self.residual_scales)  # fmt: skip
         out["block_scales"] = (
             None if self.block_scales is None else [list(b) for b in self.block_scales]
         )
@@ -283,6 +310,8 @@ class KDEConfig:
             data["velocity_windows"] = tuple(int(k) for k in data["velocity_windows"])
         if data.get("block_scales") is not None:
             data["block_scales"] = tuple((str(b), float(s)) for b, s in data["block_scales"])
+        if data.get("residual_scales") is not None:
+            data["residual_scales"] = tuple(float(a) for a in data["residual_scales"])
         return cls(**data)
 
 
@@ -621,6 +650,7 @@ class KDEPredictor(MotionPredictor):
         self.collision: ConditionalKDE | None = None
         self.scales: dict[str, Any] = {}
         self.selection: dict[str, Any] = {}
+        self.residual_scale = self.config.residual_scale  # chosen by fit from residual_scales
         self.label_agreement: float | None = None
         self._pso = PSOConfig(
             n_particles=self.config.pso_particles,
@@ -772,12 +802,34 @@ class KDEPredictor(MotionPredictor):
         labels = self._label_poses(trajectories, cleaned)
         cfg = self.config
         self.features = self._new_features()
+        self.residual_scale = cfg.residual_scale
+        self.selection = {}
         if cfg.bandwidth == "fixed" or len(trajectories) < 5:
             scales = {"global": cfg.bandwidth_scale or 1.0, **dict(cfg.block_scales or ())}
         else:
             scales = self._select_bandwidths(trajectories, labels)
+        if cfg.residual_scales is not None and len(trajectories) >= 5:
+            self._select_residual_scale(trajectories, labels, scales)
         self._build(self._pairs(trajectories, labels), scales)
         return self
+
+    def _select_residual_scale(self, trajectories, labels, scales: dict[str, float]) -> None:
+        """Sets :attr:`residual_scale` to the candidate of ``config.residual_scales`` with the
+        lowest eq. (10) error of open-loop rollouts of held-out training lifts (the folds of
+        :meth:`validation_folds`), the densities fitted with ``scales`` on the other lifts."""
+        folds = self.validation_folds(trajectories, labels)
+        errors = {a: [] for a in self.config.residual_scales}
+        for fit, segments in folds:
+            self._build(self._pairs([trajectories[i] for i in fit], [labels[i] for i in fit]),
+                        scales)  # fmt: skip
+            for a in errors:
+                self.residual_scale = a
+                errors[a] += self.segment_error(segments)
+        mean = {a: float(np.mean(e)) for a, e in errors.items()}
+        self.residual_scale = min(mean, key=mean.get)
+        rollout = {f"{a:g}": e for a, e in mean.items()}
+        self.selection = {**self.selection, "residual_scale": self.residual_scale,
+                          "residual_rollout_l1": rollout}  # fmt: skip
 
     def _build(self, pairs: _Pairs, scales: dict[str, float]) -> None:
         if len(pairs.free_in) == 0 or len(pairs.coll_in) == 0:
@@ -957,6 +1009,7 @@ class KDEPredictor(MotionPredictor):
         base = cur
         if touching and self.config.collision_output == "carried":
             base = self._carried(cur[None], self._links[None], links_next[None])[0]
+            feature = feature * self.residual_scale
         nxt = self.features.apply(base, feature)
         if self.optimizer is not None:
             change = geometry.pose_change(cur, nxt)
@@ -976,6 +1029,7 @@ class KDEPredictor(MotionPredictor):
             "object_name": self.object_name,
             "kde": self.config.to_dict(),
             "scales": self.scales,
+            "residual_scale": self.residual_scale,
             "window": self.features.window,
             "n_links": self.n_links,
             "selection": {k: v for k, v in self.selection.items() if k != "tried"},
@@ -1016,5 +1070,6 @@ class KDEPredictor(MotionPredictor):
                 "predictor and calling save()"
             )
         predictor._build(pairs, {k: float(v) for k, v in config["scales"].items()})
+        predictor.residual_scale = float(config.get("residual_scale", 1.0))  # older: all of it
         predictor.selection = config.get("selection", {})
         return predictor

@@ -17,7 +17,8 @@ Conditions:
 ``physics_tuned``   the same with mass and friction fitted to training lifts
 ``kde``             the K-link KDE (eq. 4 with N = 3 links) on the raw tracks; its collision
                     model predicts the object's motion relative to being carried by the links
-                    (``KDEConfig.collision_output="carried"``)
+                    (``KDEConfig.collision_output="carried"``), the share of that residual it
+                    applies (0, 0.5 or 1) chosen per split by held-out training lifts
 ``kde_object``      the same predicting the object's own change (the paper's output; ablation)
 ``kde_opt``         + the kinematic optimiser (eq. 9) after every predicted step, height term
                     off (sec. IV: on for multi-finger contact the robot "loses" the object)
@@ -110,7 +111,8 @@ class LiftBenchConfig:
     lag_scales: tuple[float, ...] = (0.5, 1.0, 2.0)
     lag_objects: tuple[str, ...] = ("stapler",)
     lag_splits: int = 3
-    kde: KDEConfig = KDEConfig(collision_output="carried")
+    # the carried output, its residual scale chosen per split on held-out training lifts
+    kde: KDEConfig = KDEConfig(collision_output="carried", residual_scales=(0.0, 0.5, 1.0))
     contact_margin: float = 0.003  # m, checker: a link sphere this near the cloud touches it
     # m: a squeezing hand sinks ~1 mm into the object (soft contacts) and the scan's depth noise
     # is ~1.2 mm, so a held object "penetrates" the links on its cloud by up to ~2-3 mm in every
@@ -263,6 +265,8 @@ def run_object(
             if index == config.split_indices[0]:
                 snapshot[name] = pred[_snapshot_frame(test)].tolist()
         row["held_s_true"] = held_seconds(test.link_contacts, DT)
+        if "kde" in predictors:  # the carried residual's scale chosen on held-out training lifts
+            row["kde_residual_scale"] = float(predictors["kde"].residual_scale)
         splits.append(row)
         if progress is not None:
             progress()
@@ -497,11 +501,13 @@ def _cleaned(episode: LiftEpisode, config: LiftBenchConfig, cache: dict) -> np.n
 
 
 def _fixed(kde: KDEPredictor, **changes: Any) -> KDEConfig:
-    """``kde``'s configuration with its chosen window and bandwidths fixed (no selection)."""
+    """``kde``'s configuration with its chosen window, bandwidths and residual scale fixed (no
+    selection)."""
     return dataclasses.replace(
         kde.config, bandwidth="fixed", bandwidth_scale=kde.scales["global"],
         block_scales=tuple((b, v) for b, v in kde.scales.items() if b != "global"),
-        velocity_window=kde.features.window, velocity_windows=None, **changes,
+        velocity_window=kde.features.window, velocity_windows=None,
+        **{"residual_scale": kde.residual_scale, "residual_scales": None, **changes},
     )  # fmt: skip
 
 
@@ -546,7 +552,10 @@ def learned_predictors(
         out["kde_clean_opt"] = kde_clean.with_optimizer(_optimizer(checker, links, config, False))
     if "kde_object" in wanted:
         out["kde_object"] = KDEPredictor(
-            object_name, _fixed(kde, collision_output="object"), checker=checker, links=links
+            object_name,
+            _fixed(kde, collision_output="object", residual_scale=1.0),
+            checker=checker,
+            links=links,
         ).fit(trajs, cleaned=labels)
     return out
 

@@ -110,6 +110,14 @@ def tables(results: dict, config: LiftBenchConfig) -> str:
                 f"{_fmt(s, 'mean_err', 3)} | {s['err_track']:.3f} | {s['lag_s']:+.2f} | "
                 f"{s['penetration_mm']:.2f} / {s['penetration_max_mm_all']:.2f} | {held} |"
             )
+        chosen = [s["kde_residual_scale"] for s in result["splits"] if "kde_residual_scale" in s]
+        if chosen:
+            counts = {a: chosen.count(a) for a in sorted(set(chosen))}
+            lines += [
+                "",
+                "KDE carried-residual scale chosen on held-out training lifts "
+                "(scale: splits): " + ", ".join(f"{a:g}: {c}" for a, c in counts.items()),
+            ]
         lines.append("")
         pairs = [(a, b) for a, b in (("kde", "kde_opt"), ("kde_opt", "kde_opt_height"),
                                      ("kde", "kde_clean"), ("kde_clean", "kde_clean_opt"),

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from kopt_gym import geometry
 from kopt_gym.collision import CollisionChecker, LinkSpheres, SurfacePoints
 from kopt_gym.dataset import Trajectory
 from kopt_gym.envs.push import TABLE_HEIGHT, make_push_checker
@@ -358,6 +359,65 @@ def test_carried_output_follows_a_lifting_hand_the_object_output_lags(box_checke
             assert np.abs(predicted[:30, 6] - test.object_pose[:30, 6]).max() < 0.005
     assert final["carried"] < 0.1 * lifted  # measured 0.51 mm of 94.5 mm (object: 47.9 mm)
     assert final["carried"] < 0.25 * final["object"]
+
+
+def test_residual_scale_zero_carries_a_touched_object_rigidly_with_the_links(box_checker, lifts):
+    """``residual_scale=0``: while a link touches, the next pose is the current one moved by the
+    best rigid motion of the link sphere centres (Kabsch), exactly; free frames still use the
+    free model."""
+    config = KDEConfig(**FIXED, velocity_windows=None, collision_output="carried",
+                       residual_scale=0.0)  # fmt: skip
+    spheres = LinkSpheres(SPHERES)
+    kde = KDEPredictor("box", config, checker=box_checker, links=spheres).fit(lifts[:4])
+    test = lifts[4]
+    kde.reset(test.tracked_object_pose[:2], test.finger_pose[:2])
+    cur, models = test.tracked_object_pose[1], []
+    for t in range(2, len(test.finger_pose)):
+        nxt = kde.predict(test.finger_pose[t])
+        models.append(kde.last_model)
+        if kde.last_model == "collision":
+            motion = geometry.fit_rigid_motion(
+                spheres.centres(test.finger_pose[t - 1])[None],
+                spheres.centres(test.finger_pose[t])[None],
+            )
+            np.testing.assert_allclose(nxt, geometry.compose(motion, cur[None])[0], atol=1e-9)
+        cur = nxt
+    assert "collision" in models and "free" in models
+    lifted = test.object_pose[-1, 6] - test.object_pose[0, 6]
+    assert abs(cur[6] - test.object_pose[-1, 6]) < 0.1 * lifted
+
+
+def test_residual_scale_is_chosen_on_held_out_lifts_and_saved(box_checker, lifts, tmp_path):
+    config = KDEConfig(**FIXED, velocity_windows=None, collision_output="carried",
+                       residual_scales=(0.0, 1.0), selection_pushes=1, selection_folds=2,
+                       selection_horizon=60)  # fmt: skip
+    kde = KDEPredictor("box", config, checker=box_checker, links=LinkSpheres(SPHERES))
+    kde.fit(lifts)
+    rollout = kde.selection["residual_rollout_l1"]
+    assert set(rollout) == {"0", "1"} and all(np.isfinite(v) for v in rollout.values())
+    assert kde.residual_scale == float(min(rollout, key=rollout.get))
+    loaded = KDEPredictor.load(kde.save(tmp_path / "kde.npz"), checker=box_checker)
+    assert loaded.residual_scale == kde.residual_scale
+    test = lifts[0]
+    np.testing.assert_allclose(
+        loaded.rollout(test.tracked_object_pose[:2], test.finger_pose),
+        kde.rollout(test.tracked_object_pose[:2], test.finger_pose),
+    )
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        ({"residual_scale": 0.5}, "collision_output"),
+        ({"residual_scales": (0.0, 1.0)}, "collision_output"),
+        ({"collision_output": "carried", "residual_scale": -0.1}, "residual_scale"),
+        ({"collision_output": "carried", "residual_scales": ()}, "residual_scales"),
+        ({"collision_output": "carried", "residual_scales": (0.0, np.nan)}, "residual_scale"),
+    ],
+)
+def test_bad_residual_scales_raise(changes, match):
+    with pytest.raises(InvalidArgumentError, match=match):
+        KDEConfig(**changes)
 
 
 def test_bandwidth_selection_sweeps_a_block_per_link(box_checker):
