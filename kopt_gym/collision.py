@@ -481,6 +481,19 @@ class SurfacePoints:
 # batched sphere-point geometry
 
 
+def _to_body(rot: np.ndarray, trans: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """World points ``(P, S, 3)`` in the frames of ``(P, 3, 3)`` body->world rotations and
+    ``(P, 3)`` translations: ``R^T (c - t)``."""
+    return np.einsum("pji,psj->psi", rot, centres - trans[:, None, :])
+
+
+def _broadcast(poses: np.ndarray, fingers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(P, 7)`` poses and ``(P, N, 3)`` centres, either batch axis of 1 broadcast."""
+    n_poses = max(len(poses), len(fingers))
+    return (np.broadcast_to(poses, (n_poses, 7)),
+            np.broadcast_to(fingers, (n_poses, *fingers.shape[1:])))  # fmt: skip
+
+
 def _sq_distances_body(
     rot: np.ndarray, trans: np.ndarray, points: np.ndarray, sq_points: np.ndarray, centres
 ) -> np.ndarray:
@@ -490,7 +503,7 @@ def _sq_distances_body(
     the centres are moved into the body frame, the points stay put.
     """
     n_poses, n_spheres = centres.shape[:2]
-    c_body = np.einsum("pji,psj->psi", rot, centres - trans[:, None, :])  # R^T (c - t)
+    c_body = _to_body(rot, trans, centres)
     # |p|^2 + |c|^2 - 2 p.c, accumulated in place in the GEMM's output
     sq = ((-2.0 * c_body).reshape(-1, 3) @ points.T).reshape(n_poses, n_spheres, len(points))
     sq += np.einsum("psi,psi->ps", c_body, c_body)[:, :, None]
@@ -734,7 +747,14 @@ class CollisionChecker:
         self.contact_margin = _non_negative(contact_margin, "contact_margin")
         self._points = surface.points
         self._sq_points = np.einsum("ki,ki->k", surface.points, surface.points)  # (K,)
-        self._tree: cKDTree | None = None  # built on the first :meth:`touching`
+        self._tree: cKDTree | None = None  # see surface_tree
+
+    @property
+    def surface_tree(self) -> cKDTree:
+        """A k-d tree of the surface points (body frame), built on first use."""
+        if self._tree is None:
+            self._tree = cKDTree(self._points)
+        return self._tree
 
     def _radius(self, finger_radius) -> np.ndarray:
         """The checker's radius (None) or validated ``(N,)`` radii, m."""
@@ -832,26 +852,21 @@ class CollisionChecker:
         poses, single = _poses(object_poses)
         radius = self._radius(finger_radius)
         fingers, batched = self._fingers(finger_positions, len(poses), radius)
-        n_poses = max(len(poses), len(fingers))
-        poses = np.broadcast_to(poses, (n_poses, 7))
-        fingers = np.broadcast_to(fingers, (n_poses, *fingers.shape[1:]))
+        poses, fingers = _broadcast(poses, fingers)
         reach = np.broadcast_to(radius, (fingers.shape[1],)) + self.contact_margin  # (N,)
         if reach.size == 0:
-            contact = np.zeros((n_poses, 0), dtype=bool)
+            contact = np.zeros((len(poses), 0), dtype=bool)
             return contact[0] if single and not batched else contact
         rot = geometry.as_rotation(poses[:, :4]).as_matrix()  # (P, 3, 3) body -> world
-        local = np.einsum("pji,pnj->pni", rot, fingers - poses[:, None, 4:])  # R^T (c - t)
-        if self._tree is None:
-            self._tree = cKDTree(self._points)
-        dist, _ = self._tree.query(local.reshape(-1, 3), distance_upper_bound=float(reach.max()))
-        contact = dist.reshape(n_poses, -1) < reach
+        local = _to_body(rot, poses[:, 4:], fingers)
+        dist, _ = self.surface_tree.query(local.reshape(-1, 3),
+                                          distance_upper_bound=float(reach.max()))  # fmt: skip
+        contact = dist.reshape(len(poses), -1) < reach
         return contact[0] if single and not batched else contact
 
     def _check(self, poses: np.ndarray, fingers: np.ndarray, finger_radius) -> CollisionResult:
         """:meth:`check` on validated ``(P, 7)`` poses and ``(P | 1, N, 3)`` sphere centres."""
-        n_poses = max(len(poses), len(fingers))
-        poses = np.broadcast_to(poses, (n_poses, 7))
-        fingers = np.broadcast_to(fingers, (n_poses, *fingers.shape[1:]))
+        poses, fingers = _broadcast(poses, fingers)
         n_fingers = fingers.shape[1]
 
         rot = geometry.as_rotation(poses[:, :4]).as_matrix()  # (P, 3, 3)

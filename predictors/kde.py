@@ -659,10 +659,6 @@ class KDEPredictor(MotionPredictor):
             patience=3,
         )
         self._rng = np.random.default_rng(self.config.seed)
-        # The per-step contact test: the nearest surface point to each sphere centre (body
-        # frame) by a KD-tree, the same test as the checker's finger_contact without scoring
-        # every point.
-        self._surface_tree = cKDTree(self.checker.surface.points)
         self._set_links(self.n_links)
         self._history: list[np.ndarray] = []
         self._links: np.ndarray | None = None  # (K, 7) current link poses
@@ -998,7 +994,10 @@ class KDEPredictor(MotionPredictor):
         rot = geometry.quat_to_matrix(cur[:4])
         centres = np.concatenate([self._centres(self._links), self._centres(links_next)])
         body = (centres - cur[4:]) @ rot  # R^T (c - p), (2 M, 3): every sphere now and next
-        touching = bool(np.any(self._surface_tree.query(body)[0] < self._contact_distance))
+        # the nearest surface point to each sphere centre, as the checker's touching() without
+        # its per-call validation (one pose per step)
+        nearest = self.checker.surface_tree.query(body)[0]
+        touching = bool(np.any(nearest < self._contact_distance))
         model, x = (self.collision, coll[0]) if touching else (self.free, free[0])
         self.last_model = "collision" if touching else "free"
         if self.config.argmax == "pso":
