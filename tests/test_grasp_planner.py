@@ -275,6 +275,34 @@ def test_bad_input_gives_clear_errors():
         GraspPlannerPolicy(env, delta_w=-1.0)
     with pytest.raises(InvalidArgumentError, match="ik"):
         GraspPlannerPolicy(env, ik="newton")
+    with pytest.raises(InvalidArgumentError, match="grip_settle_time"):
+        GraspPlannerPolicy(env, grip_settle_time=-0.1)
+    with pytest.raises(InvalidArgumentError, match="regrasp_distance"):
+        GraspPlannerPolicy(env, regrasp_distance=0.0)
+    env.close()
+
+
+def test_the_hold_reopens_when_the_tracked_object_keeps_moving():
+    """Holding still with the jaws closed: a still object is kept; one the tracker sees move
+    more than regrasp_distance (the person never let go) makes the planner open and replan."""
+    from baselines.grasp_planner.policy import GraspPlannerPolicy
+
+    env = gym.make("kopt_gym/Handover-v0", object="can")
+    policy = GraspPlannerPolicy(env, regrasp_distance=0.02)
+    obs, info = env.reset(seed=0)
+    policy.reset(obs, info)
+    policy._enter("hold")  # as after a close whose opening settled
+    cycles = int(math.ceil(policy._anchor_delay / policy.dt)) + 3
+    for _ in range(cycles):
+        action = policy.act(obs, info)
+        assert policy.phase == "hold" and action[7] == -1.0 and action[8] == 1.0
+    moved = {**obs, "desired_goal": obs["desired_goal"] + np.array([0, 0, 0, 0, 0.015, 0, 0])}
+    policy.act(moved, info)
+    assert policy.phase == "hold"  # 15 mm: within regrasp_distance
+    moved["desired_goal"] = obs["desired_goal"] + np.array([0, 0, 0, 0, 0.03, 0, 0])
+    policy.act(moved, info)
+    assert policy.phase == "track" and policy.summary()["regrasps"] == 1
+    assert policy.act(moved, info)[7] == 1.0  # the gripper opens again
     env.close()
 
 
@@ -287,11 +315,20 @@ def test_a_short_handover_of_a_slowly_moving_can_succeeds():
     policy = GraspPlannerPolicy(env, n_hypotheses=20)
     obs, info = env.reset(seed=0)
     policy.reset(obs, info)
+    arm_steps, tools = [], []  # after the person let go
     while True:
-        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+        action = policy.act(obs, info)
+        obs, _, terminated, truncated, info = env.step(action)
+        if info["released"]:
+            arm_steps.append(action[:7])
+            tools.append(obs["achieved_goal"][4:])
         if terminated or truncated:
             break
     assert info["outcome"] == "success"
+    # Once the jaws hold the can the arm stops following it (it would chase the object it
+    # carries): no joint step after the release, the tool only settles onto its last target.
+    assert len(arm_steps) > 0 and np.all(np.asarray(arm_steps) == 0.0)
+    assert np.linalg.norm(np.asarray(tools) - tools[0], axis=1).max() < 0.012
     summary = policy.summary()
     # IK runs in every tracking cycle, not while the closed gripper holds the object.
     assert 0 < summary["ik_calls"] <= summary["cycles"]

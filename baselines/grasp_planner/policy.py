@@ -15,8 +15,19 @@ Every control cycle (one env step, 1/30 s):
 - steps 18-21: once permitted to grasp (the tool has stayed within ``grasp_tolerance`` of the
   approach waypoint for ``settle_time``, the simulated person's permission), the grasp
   trajectory is executed relative to the moving object: approach to the grip waypoint over
-  ``approach_time``, close, and set the release flag (the env lets the person let go once both
-  fingers touch).
+  ``approach_time`` and close; once the gripper opening has stopped changing for
+  ``grip_settle_time`` (the jaws hold something), set the release flag (the env lets the person
+  let go once both fingers touch) and hold the arm still. While it holds, if the tracked object
+  moves more than ``regrasp_distance`` (the person has not let go: a finger missed the object),
+  open and plan again (our addition, as the two below).
+
+Why the arm stops following the object once the jaws hold it: after the person lets go, the
+tracker sees the carried object move with the arm, and the grip goal computed from that pose
+(extrapolated, and offset by however far the object sits from the planned grip) moves the arm
+further: the arm chases its own object. Traced on the big can (seed 2003, speed 0.1 m/s): the
+arm kept following for the 0.6 s the close phase then lasted and carried the object down 5 cm,
+counted "dropped". On 70 trials (7 test objects x seeds 2000-2009, the benchmark's random motion)
+this alone moved success from 49 to 64.
 
 The planner sees only the observation (joint angles, gripper opening, tracked pose and its age)
 and the partial cloud scanned at reset (``info["object_scan"]``), never the true pose or mesh.
@@ -52,6 +63,8 @@ from kopt_gym.errors import InvalidArgumentError
 __all__ = ["GraspPlannerPolicy", "IK_METHODS", "CycleRecord"]
 
 IK_METHODS = ("de", "jacobian")
+CLOSED_ON_NOTHING = 0.004  # m: a gripper opening below this holds nothing
+GRIP_STILL = 0.0005  # m per cycle: an opening changing less than this has stopped closing
 _JAW_FLIP = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])  # 180 deg about the tool z axis
 
 
@@ -103,6 +116,12 @@ class GraspPlannerPolicy:
             0.1 m/s about 3 mm per cycle).
         permit_grasp: False tracks the object without ever grasping (the paper's
             semi-controlled experiments, Tables 2-3).
+        grip_settle_time: s the gripper opening must stay within ``GRIP_STILL`` per cycle
+            (closing has stopped: the jaws squeeze something) before the release flag is set
+            and the arm stops following the object (see the module docstring).
+        regrasp_distance: m the tracked object may move while the arm holds it still before
+            the planner decides the person still holds it (not both fingers touched, so the
+            env did not let go), opens and plans again; ``inf`` never.
         jaw_symmetry: the two coupled fingers make a grasp and its copy turned 180 deg about
             the tool z axis the same grasp: follow, per trajectory, whichever of the two is
             nearer in rotation to its last IK solution (the paper's eq. 8 would otherwise count
@@ -142,6 +161,8 @@ class GraspPlannerPolicy:
         planner_margin: float = 0.0,
         replan_interval: float = 0.5,
         permit_grasp: bool = True,
+        grip_settle_time: float = 0.1,
+        regrasp_distance: float = 0.02,
         jaw_symmetry: bool = True,
         feasibility: bool = True,
         antipodal: bool = True,
@@ -191,6 +212,14 @@ class GraspPlannerPolicy:
         self.replan_interval = check_threshold("replan_interval", replan_interval, 0.0, 10.0)
         self.collision_margin = float(collision_margin)
         self.permit_grasp = bool(permit_grasp)
+        self.grip_settle_time = check_threshold("grip_settle_time", grip_settle_time, 0.0, 1.5)
+        if not (isinstance(regrasp_distance, int | float) and regrasp_distance > 0):
+            raise InvalidArgumentError(
+                f"regrasp_distance must be a number > 0 m (or inf), got {regrasp_distance!r}"
+            )
+        self.regrasp_distance = float(regrasp_distance)
+        # the tracker reports a pose captured after the hold began this long after it began
+        self._anchor_delay = self.env.tracker_latency + 2.0 / self.env.tracker_hz
         self.jaw_symmetry = bool(jaw_symmetry)
         self.feasibility = bool(feasibility)
         self.antipodal = bool(antipodal)
@@ -204,11 +233,10 @@ class GraspPlannerPolicy:
         """Start an episode: after ``env.reset``, with its observation and info (the info's
         ``object_scan`` gives the cloud the grasps are generated on, Algorithm 1 steps 1-4)."""
         self.records: list[CycleRecord] = []
-        self.phase = "track"
-        self.phase_time = 0.0
-        self.settled = 0.0
+        self._enter("track")
         self.switches = 0
         self.aborts = 0
+        self.regrasps = 0
         self.ik_calls = 0
         self.path: np.ndarray | None = None
         self.path_index = 0
@@ -283,17 +311,26 @@ class GraspPlannerPolicy:
             goal = self._approach_cycle(object_pose, tool, record)
         elif self.phase == "close":
             goal = self._grip_goal(object_pose, 1.0, record)
-            # let the person go only while the jaws hold something (not closed on nothing)
-            gripper, release = -1.0, 1.0 if opening > 0.004 else -1.0
-            if self.phase_time > 1.5 and opening < 0.004:  # closed on nothing: back to tracking
+            gripper = -1.0
+            still = abs(opening - self._last_opening) <= GRIP_STILL
+            self._grip_still = self._grip_still + self.dt if still else 0.0
+            self._last_opening = opening
+            holds = opening > CLOSED_ON_NOTHING
+            if holds and (self._grip_still >= self.grip_settle_time or self.phase_time > 1.5):
+                # the jaws squeeze the object: ask the person to let go, stop following it
+                self._enter("hold")
+                goal, release = self.command.copy(), 1.0
+            elif self.phase_time > 1.5:  # closed on nothing: back to tracking
                 self._enter("track")
                 self.selector.reset()
-            elif self.phase_time > 0.6 and opening > 0.004:
-                self._enter("hold")
         else:  # hold: keep the arm still with the object in the closed gripper
             goal = self.command.copy()
             gripper, release = -1.0, 1.0
             record.update(planner="hold")
+            if self._person_still_holds(tracked):
+                self.regrasps += 1
+                self._enter("track")
+                self.selector.reset()
         step = np.clip((goal - self.command) / self.max_step, -1.0, 1.0)
         self.command = np.clip(self.command + step * self.max_step, self.low, self.high)
         record["cycle_seconds"] = time.perf_counter() - start
@@ -498,10 +535,24 @@ class GraspPlannerPolicy:
                 self.selector.reset()
         return goal
 
+    def _person_still_holds(self, tracked: np.ndarray) -> bool:
+        """While the arm holds still: has the tracked object (``(7,)``, as the tracker reports
+        it, not extrapolated) moved more than ``regrasp_distance`` from the first pose the
+        tracker captured after the hold began? Then the person still moves it."""
+        if self.phase_time < self._anchor_delay:
+            return False
+        if self._hold_anchor is None:
+            self._hold_anchor = tracked[4:].copy()
+            return False
+        return float(np.linalg.norm(tracked[4:] - self._hold_anchor)) > self.regrasp_distance
+
     def _enter(self, phase: str) -> None:
         self.phase = phase
         self.phase_time = 0.0
         self.settled = 0.0
+        self._grip_still = 0.0
+        self._last_opening = math.inf
+        self._hold_anchor = None
         if phase == "track":
             self.ik_state = None
 
@@ -517,6 +568,7 @@ class GraspPlannerPolicy:
             "task_error": float(np.mean([r["error"] for r in track])) if track else None,
             "ik_calls": self.ik_calls,
             "aborted_approaches": self.aborts,
+            "regrasps": self.regrasps,
             "antipodal_fallback": bool(getattr(self, "antipodal_fallback", False)),
             "feasible_hypotheses": None
             if self.feasibility_report is None
