@@ -36,6 +36,7 @@ import platform  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from scipy import stats as scipy_stats  # noqa: E402
 from tqdm.auto import tqdm  # noqa: E402
 
 from baselines.handover_benchmark import MOTION_SETTINGS  # noqa: E402
@@ -118,30 +119,38 @@ def main(argv: list[str] | None = None) -> dict:
 
     table1 = {}
     lines = ["## Table 1: random motion, success and switches",
-             "", "| object | switches T-1 / T-2 / T-3 | success % | failures |",
-             "|---|---|---|---|"]  # fmt: skip
+             "", "| object | switches T-1 / T-2 / T-3 | success % | failures | regrasps |",
+             "|---|---|---|---|---|"]  # fmt: skip
     for job, result in by_tag.get("table1", []):
         eps = result["episodes"]
         counts = outcome_counts(eps)
         sw = [e["summary"]["switches"] for e in eps[:3]]
         rate = counts["success"] / len(eps)
         fails = {o: c for o, c in counts.items() if o != "success" and c}
-        table1[job[1]] = {"success_rate": rate, "switches": sw, "failures": fails}
-        lines.append(
-            f"| {job[1]} | {' / '.join(map(str, sw))} | {100 * rate:.0f} | {fails or '-'} |"
-        )
+        regrasps = sum(e["summary"].get("regrasps", 0) for e in eps)
+        table1[job[1]] = {"success_rate": rate, "switches": sw, "failures": fails,
+                          "regrasps": regrasps}  # fmt: skip
+        lines.append(f"| {job[1]} | {' / '.join(map(str, sw))} | {100 * rate:.0f} | "
+                     f"{fails or '-'} | {regrasps} |")  # fmt: skip
+    table1_overall = None
     if table1:
-        total = sum(v["success_rate"] for v in table1.values()) / len(table1)
-        lines.append(f"| **all** | | **{100 * total:.1f}** | |")
+        trials = [e for _, r in by_tag["table1"] for e in r["episodes"]]
+        wins = sum(e["outcome"] == "success" for e in trials)
+        ci = scipy_stats.binomtest(wins, len(trials)).proportion_ci(method="wilson")
+        table1_overall = {"success_rate": wins / len(trials), "trials": len(trials),
+                          "ci95": [ci.low, ci.high]}  # fmt: skip
+        lines.append(f"| **all** ({wins} / {len(trials)}) | | **{100 * wins / len(trials):.1f}** "
+                     f"(95 % CI {100 * ci.low:.1f}-{100 * ci.high:.1f}) | | |")  # fmt: skip
 
     baselines = {}
     lines += ["", "## Baselines (random motion, same objects and seeds)", "",
-              "| policy | success % | episodes | failures |", "|---|---|---|---|"]  # fmt: skip
+              "| policy | success % | episodes | failures | McNemar p vs planner |",
+              "|---|---|---|---|---|"]  # fmt: skip
     groups: dict = {}
     for job, result in by_tag.get("baseline", []):
-        groups.setdefault(job[0], []).extend(result["episodes"])
+        groups.setdefault(job[0], []).extend({**e, "object": job[1]} for e in result["episodes"])
     planner_same = [
-        e
+        {**e, "object": job[1]}
         for job, r in by_tag.get("table1", [])
         if job[1] in baseline_objects
         for e in r["episodes"][:base_episodes]
@@ -151,8 +160,11 @@ def main(argv: list[str] | None = None) -> dict:
         counts = outcome_counts(eps)
         rate = counts["success"] / len(eps)
         fails = {o: c for o, c in counts.items() if o != "success" and c}
-        baselines[name] = {"success_rate": rate, "episodes": len(eps), "failures": fails}
-        lines.append(f"| {name} | {100 * rate:.0f} | {len(eps)} | {fails or '-'} |")
+        p = None if name == "planner (same trials)" else _mcnemar(planner_same, eps)
+        baselines[name] = {"success_rate": rate, "episodes": len(eps), "failures": fails,
+                           "mcnemar_p": p}  # fmt: skip
+        lines.append(f"| {name} | {100 * rate:.0f} | {len(eps)} | {fails or '-'} | "
+                     f"{'-' if p is None else f'{p:.3g}'} |")  # fmt: skip
 
     table2: dict = {o: {} for o in TRACK_OBJECTS}
     table3: dict = {o: {} for o in TRACK_OBJECTS}
@@ -222,7 +234,8 @@ def main(argv: list[str] | None = None) -> dict:
             )
     text = "\n".join(lines)
     print(text)
-    out = {"table1": table1, "table2": table2, "table3": table3, "speed": speed,
+    out = {"table1": table1, "table1_overall": table1_overall, "table2": table2,
+           "table3": table3, "speed": speed,
            "cycle_hz": cycle_hz, "env_step_ms": env_ms, "cycle_ms": cycle_ms,
            "baselines": baselines, "ik": ik,
            "settings": {"seed": args.seed, "quick": quick, "episodes": episodes,
@@ -233,6 +246,21 @@ def main(argv: list[str] | None = None) -> dict:
             tmp.write_text(json.dumps(to_jsonable(out), indent=1))
         _figures(by_tag, speed, args.json.with_suffix(""), args.seed)
     return out
+
+
+def _mcnemar(ours: list[dict], theirs: list[dict]) -> float | None:
+    """Exact McNemar p (two-sided binomial test on the discordant pairs) of success on the same
+    trials, paired by (object, seed); None when no trial pairs."""
+    mine = {(e["object"], e["seed"]): e["outcome"] == "success" for e in ours}
+    pairs = [(mine[k], e["outcome"] == "success") for e in theirs
+             if (k := (e["object"], e["seed"])) in mine]  # fmt: skip
+    if not pairs:
+        return None
+    only_ours = sum(a and not b for a, b in pairs)
+    only_theirs = sum(b and not a for a, b in pairs)
+    if only_ours + only_theirs == 0:
+        return 1.0
+    return float(scipy_stats.binomtest(only_ours, only_ours + only_theirs).pvalue)
 
 
 def _figures(by_tag: dict, speed: dict, stem: Path, seed: int = 0) -> None:

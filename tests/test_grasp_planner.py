@@ -358,3 +358,22 @@ def test_fig6_markers_are_drawn_in_the_frame():
     red_plain = (plain[..., 0] > 180) & (plain[..., 1] < 80) & (plain[..., 2] < 80)
     assert red.sum() > red_plain.sum()
     wrapped.close()
+
+
+def test_benchmark_pairs_trials_by_object_and_seed_for_mcnemar():
+    """The baseline table's exact McNemar p: only discordant (object, seed) pairs count."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import bench_handover
+
+    def trials(outcomes):
+        return [{"object": "can", "seed": i, "outcome": o} for i, o in enumerate(outcomes)]
+
+    ours = trials(["success"] * 8)
+    theirs = trials(["dropped"] * 6 + ["success"] * 2)
+    assert bench_handover._mcnemar(ours, theirs) == pytest.approx(2 * 0.5**6)
+    assert bench_handover._mcnemar(ours, ours) == 1.0
+    # a trial of another object never pairs with ours
+    assert bench_handover._mcnemar(ours, [{**t, "object": "bar"} for t in theirs]) is None
