@@ -26,8 +26,8 @@ tracker sees the carried object move with the arm, and the grip goal computed fr
 (extrapolated, and offset by however far the object sits from the planned grip) moves the arm
 further: the arm chases its own object. Traced on the big can (seed 2003, speed 0.1 m/s): the
 arm kept following for the 0.6 s the close phase then lasted and carried the object down 5 cm,
-counted "dropped". On 70 trials (7 test objects x seeds 2000-2009, the benchmark's random motion)
-this alone moved success from 49 to 64.
+counted "dropped". On 70 trials (7 test objects x seeds 2000-2009, the benchmark's random motion,
+a scratch run before the regrasp was added) this alone moved success from 49 to 64.
 
 The planner sees only the observation (joint angles, gripper opening, tracked pose and its age)
 and the partial cloud scanned at reset (``info["object_scan"]``), never the true pose or mesh.
@@ -121,7 +121,11 @@ class GraspPlannerPolicy:
             and the arm stops following the object (see the module docstring).
         regrasp_distance: m the tracked object may move while the arm holds it still before
             the planner decides the person still holds it (not both fingers touched, so the
-            env did not let go), opens and plans again; ``inf`` never.
+            env did not let go), opens and plans again; ``inf`` never. Kept above the
+            tracker's error (a jump of the default tracker moves the reported pose 1-2.5 cm):
+            at 0.02 m a traced coffee box trial (seed 1007) opened on a released, held object
+            after a jump and dropped it. Over the benchmark's 140 Table 1 trials (seeds 1, 2)
+            0.02 and 0.04 m gave 126 and 127 successes.
         jaw_symmetry: the two coupled fingers make a grasp and its copy turned 180 deg about
             the tool z axis the same grasp: follow, per trajectory, whichever of the two is
             nearer in rotation to its last IK solution (the paper's eq. 8 would otherwise count
@@ -162,7 +166,7 @@ class GraspPlannerPolicy:
         replan_interval: float = 0.5,
         permit_grasp: bool = True,
         grip_settle_time: float = 0.1,
-        regrasp_distance: float = 0.02,
+        regrasp_distance: float = 0.04,
         jaw_symmetry: bool = True,
         feasibility: bool = True,
         antipodal: bool = True,
