@@ -3,10 +3,12 @@
 
 - Table 1: ``--episodes`` trials per test object on ``random`` motion (nominal speed of
   ``baselines.handover_benchmark.MOTION_SETTINGS``): switches (global plans, eq. 11) in the first
-  three trials, success rate, failure categories; the baselines (scripted reference policy with
+  three trials, success rate (pooled over objects with a Wilson 95 % interval), failure
+  categories, regrasps; the baselines (scripted reference policy with
   the true pose, ``paper`` = Algorithm 1 as published (pure DE IK on the raw tracked pose, the
   generator's first N, no antipodal / executability / jaw-symmetry tests), fixed grasp = never
-  switch, always switch = delta_w 0, Jacobian IK) on ``--baseline-episodes`` trials per object.
+  switch, always switch = delta_w 0, Jacobian IK) on ``--baseline-episodes`` trials per object,
+  each with an exact McNemar p against the planner on the same (object, seed) trials.
 - Table 2: N = 10 / 20 / 30 on the semi-controlled tracks (``track_translate`` +
   ``track_rotate``, tracking only for ``--track-seconds``) of big can, dishwash, lego toy:
   switches and average task-space error (eq. 9 of the followed trajectory).
