@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> dict:
         wins = sum(e["outcome"] == "success" for e in trials)
         ci = scipy_stats.binomtest(wins, len(trials)).proportion_ci(method="wilson")
         table1_overall = {"success_rate": wins / len(trials), "trials": len(trials),
-                          "ci95": [ci.low, ci.high]}  # fmt: skip
+                          "success_ci95": [float(ci.low), float(ci.high)]}  # fmt: skip
         lines.append(f"| **all** ({wins} / {len(trials)}) | | **{100 * wins / len(trials):.1f}** "
                      f"(95 % CI {100 * ci.low:.1f}-{100 * ci.high:.1f}) | | |")  # fmt: skip
 
