@@ -31,8 +31,8 @@ __all__ = ["VARIANTS", "Job", "run_job", "run_jobs", "ik_comparison"]
 VARIANTS: dict[str, dict[str, Any]] = {
     "planner": {},
     # Algorithm 1 as published: pure DE IK on the raw tracked pose, the generator's first N
-    # (no antipodal or executability test), the generated jaw orientation only, and eq. (9)
-    # without the unreachable-grip penalty
+    # (no antipodal or executability test), the generated jaw orientation only, eq. (9)
+    # without the unreachable-grip penalty, and no check of the closed gripper's width
     "paper": {
         "extrapolate": False,
         "polish": False,
@@ -40,6 +40,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "feasibility": False,
         "jaw_symmetry": False,
         "unreachable_penalty": 0.0,
+        "grip_width_tolerance": math.inf,
     },  # fmt: skip
     "fixed_grasp": {"delta_w": math.inf},
     "always_switch": {"delta_w": 0.0},

@@ -4,11 +4,12 @@
 - Table 1: ``--episodes`` trials per test object on ``random`` motion (nominal speed of
   ``baselines.handover_benchmark.MOTION_SETTINGS``): switches (global plans, eq. 11) in the first
   three trials, success rate (pooled over objects with a Wilson 95 % interval), failure
-  categories, regrasps; the baselines (scripted reference policy with
+  categories, regrasps (reopened holds) and rejected grips (closed off their expected width or
+  never settled: reopened before the release); the baselines (scripted reference policy with
   the true pose, ``paper`` = Algorithm 1 as published (pure DE IK on the raw tracked pose, the
-  generator's first N, no antipodal / executability / jaw-symmetry tests), fixed grasp = never
-  switch, always switch = delta_w 0, Jacobian IK) on ``--baseline-episodes`` trials per object,
-  each with an exact McNemar p against the planner on the same (object, seed) trials.
+  generator's first N, no antipodal / executability / jaw-symmetry / width tests), fixed grasp =
+  never switch, always switch = delta_w 0, Jacobian IK) on ``--baseline-episodes`` trials per
+  object, each with an exact McNemar p against the planner on the same (object, seed) trials.
 - Table 2: N = 10 / 20 / 30 on the semi-controlled tracks (``track_translate`` +
   ``track_rotate``, tracking only for ``--track-seconds``) of big can, dishwash, lego toy:
   switches and average task-space error (eq. 9 of the followed trajectory).
@@ -121,8 +122,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     table1 = {}
     lines = ["## Table 1: random motion, success and switches",
-             "", "| object | switches T-1 / T-2 / T-3 | success % | failures | regrasps |",
-             "|---|---|---|---|---|"]  # fmt: skip
+             "", "| object | switches T-1 / T-2 / T-3 | success % | failures | regrasps | "
+             "rejected grips |", "|---|---|---|---|---|---|"]  # fmt: skip
     for job, result in by_tag.get("table1", []):
         eps = result["episodes"]
         counts = outcome_counts(eps)
@@ -130,10 +131,11 @@ def main(argv: list[str] | None = None) -> dict:
         rate = counts["success"] / len(eps)
         fails = {o: c for o, c in counts.items() if o != "success" and c}
         regrasps = sum(e["summary"].get("regrasps", 0) for e in eps)
+        rejected = sum(e["summary"].get("grip_rejections", 0) for e in eps)
         table1[job[1]] = {"success_rate": rate, "switches": sw, "failures": fails,
-                          "regrasps": regrasps}  # fmt: skip
+                          "regrasps": regrasps, "grip_rejections": rejected}  # fmt: skip
         lines.append(f"| {job[1]} | {' / '.join(map(str, sw))} | {100 * rate:.0f} | "
-                     f"{fails or '-'} | {regrasps} |")  # fmt: skip
+                     f"{fails or '-'} | {regrasps} | {rejected} |")  # fmt: skip
     table1_overall = None
     if table1:
         trials = [e for _, r in by_tag["table1"] for e in r["episodes"]]

@@ -25,6 +25,7 @@ from baselines.grasp_planner.planners import PRMPlanner, densify, segment_free
 from baselines.grasp_planner.selection import HysteresisSelector, use_global_planner
 from baselines.grasp_planner.task_space import task_space_error, trajectory_error
 from kopt_gym import geometry
+from kopt_gym.envs.handover.env import OBS_SLICES
 from kopt_gym.errors import InvalidArgumentError
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -279,6 +280,8 @@ def test_bad_input_gives_clear_errors():
         GraspPlannerPolicy(env, grip_settle_time=-0.1)
     with pytest.raises(InvalidArgumentError, match="regrasp_distance"):
         GraspPlannerPolicy(env, regrasp_distance=0.0)
+    with pytest.raises(InvalidArgumentError, match="grip_width_tolerance"):
+        GraspPlannerPolicy(env, grip_width_tolerance=-0.01)
     env.close()
 
 
@@ -291,6 +294,7 @@ def test_the_hold_reopens_when_the_tracked_object_keeps_moving():
     policy = GraspPlannerPolicy(env, regrasp_distance=0.02)
     obs, info = env.reset(seed=0)
     policy.reset(obs, info)
+    policy.selector.select(np.arange(len(policy.hypotheses), dtype=float))  # r = 0
     policy._enter("hold")  # as after a close whose opening settled
     cycles = int(math.ceil(policy._anchor_delay / policy.dt)) + 3
     for _ in range(cycles):
@@ -301,8 +305,66 @@ def test_the_hold_reopens_when_the_tracked_object_keeps_moving():
     assert policy.phase == "hold"  # 15 mm: within regrasp_distance
     moved["desired_goal"] = obs["desired_goal"] + np.array([0, 0, 0, 0, 0.03, 0, 0])
     policy.act(moved, info)
-    assert policy.phase == "track" and policy.summary()["regrasps"] == 1
+    assert policy.phase == "retreat" and policy.summary()["regrasps"] == 1
     assert policy.act(moved, info)[7] == 1.0  # the gripper opens again
+    for _ in range(int(math.ceil(policy.approach_time / policy.dt)) + 1):
+        policy.act(moved, info)
+    assert policy.phase == "track"  # backed out along the grasp trajectory: track again
+    env.close()
+
+
+def _closed_at(policy, obs, info, opening: float) -> np.ndarray:
+    """Run the close phase with the gripper reporting ``opening`` (m) until it has settled."""
+    policy._enter("close")
+    observation = obs["observation"].copy()
+    observation[OBS_SLICES["gripper_opening"]] = opening
+    closed = {**obs, "observation": observation}
+    action = None
+    for _ in range(int(math.ceil(policy.grip_settle_time / policy.dt)) + 2):
+        action = policy.act(closed, info)
+        if policy.phase != "close":
+            break
+    return action
+
+
+def test_a_grip_that_closes_off_its_expected_width_or_never_settles_is_rejected():
+    """The gripper settles at the trajectory's expected width: release and hold. Settled
+    2 cm narrower (a corner caught): no release, the trajectory is marked and tracking resumes;
+    2 cm wider counts only when the scan saw both jaw faces (antipodal grips); an opening still
+    changing after CLOSE_TIMEOUT is rejected without a release."""
+    from baselines.grasp_planner.policy import CLOSE_TIMEOUT, GraspPlannerPolicy
+
+    env = gym.make("kopt_gym/Handover-v0", object="can")
+    policy = GraspPlannerPolicy(env)
+    obs, info = env.reset(seed=0)
+    policy.reset(obs, info)
+    assert not policy.antipodal_fallback
+    policy.selector.select(np.arange(len(policy.hypotheses), dtype=float))  # r = 0
+    expected = float(policy.hypotheses.openings[0, -1])
+    action = _closed_at(policy, obs, info, expected + 0.004)
+    assert policy.phase == "hold" and action[8] == 1.0  # released
+    for off in (-0.02, 0.02):
+        policy.reset(obs, info)
+        policy.selector.select(np.arange(len(policy.hypotheses), dtype=float))
+        action = _closed_at(policy, obs, info, expected + off)
+        assert policy.phase == "retreat" and action[7] == 1.0 and action[8] == -1.0
+        assert policy.rejected[0] and policy.summary()["grip_rejections"] == 1
+    # a one-sided scan: a wider object than the visible slab is no reason to reject
+    policy.reset(obs, info)
+    policy.selector.select(np.arange(len(policy.hypotheses), dtype=float))
+    policy.antipodal_fallback = True
+    _closed_at(policy, obs, info, expected + 0.02)
+    assert policy.phase == "hold"
+    # an opening that never settles (one finger pushing the object around): no release
+    policy.reset(obs, info)
+    policy.selector.select(np.arange(len(policy.hypotheses), dtype=float))
+    policy._enter("close")
+    observation = obs["observation"].copy()
+    releases = []
+    for k in range(int(CLOSE_TIMEOUT / policy.dt) + 2):
+        observation[OBS_SLICES["gripper_opening"]] = expected + (0.002 if k % 2 else -0.002)
+        releases.append(policy.act({**obs, "observation": observation}, info)[8])
+    assert policy.phase == "retreat" and max(releases) == -1.0 and policy.rejected[0]
     env.close()
 
 

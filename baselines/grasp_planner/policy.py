@@ -16,10 +16,15 @@ Every control cycle (one env step, 1/30 s):
   approach waypoint for ``settle_time``, the simulated person's permission), the grasp
   trajectory is executed relative to the moving object: approach to the grip waypoint over
   ``approach_time`` and close; once the gripper opening has stopped changing for
-  ``grip_settle_time`` (the jaws hold something), set the release flag (the env lets the person
-  let go once both fingers touch) and hold the arm still. While it holds, if the tracked object
-  moves more than ``regrasp_distance`` (the person has not let go: a finger missed the object),
-  open and plan again (our addition, as the two below).
+  ``grip_settle_time`` (the jaws hold something) and matches the width the trajectory
+  expects (the cloud's extent between the jaws, ``grip_width_tolerance``), set the release
+  flag (the env lets the person let go once both fingers touch) and hold the arm still. A grip
+  that closed much wider or narrower (the object caught askew or by a corner) or did not settle
+  within ``CLOSE_TIMEOUT`` (one finger pushing the object around: traced on a bar, seed 3005,
+  whose release after such a close dropped it) is rejected before the release: open, mark the
+  trajectory as failed, back out along it (``retreat``) and plan again. While it holds, if the
+  tracked object moves more than ``regrasp_distance`` (the person has not let go: a finger
+  missed the object), open, back out and plan again (our additions, as the two below).
 
 Why the arm stops following the object once the jaws hold it: after the person lets go, the
 tracker sees the carried object move with the arm, and the grip goal computed from that pose
@@ -65,6 +70,7 @@ __all__ = ["GraspPlannerPolicy", "IK_METHODS", "CycleRecord"]
 IK_METHODS = ("de", "jacobian")
 CLOSED_ON_NOTHING = 0.004  # m: a gripper opening below this holds nothing
 GRIP_STILL = 0.0005  # m per cycle: an opening changing less than this has stopped closing
+CLOSE_TIMEOUT = 1.5  # s: a close whose opening has not settled by then is abandoned
 _JAW_FLIP = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])  # 180 deg about the tool z axis
 
 
@@ -72,8 +78,8 @@ class CycleRecord(dict):
     """One control cycle's record: ``time`` (s), ``phase``, ``current`` (r), ``next_best``,
     ``error`` (eps_r, eq. 9), ``best_error``, ``selection_error`` (eq. 9 plus the
     unreachable-grip penalty, what eq. 10 compares), ``executable``, ``planner``
-    (``local``/``global``/``path``/``grasp``), ``switch`` (a global plan started), ``changed``
-    (r changed), ``ik_seconds``, ``cycle_seconds``, ``ik_calls``."""
+    (``local``/``global``/``path``/``grasp``/``hold``/``retreat``), ``switch`` (a global plan
+    started), ``changed`` (r changed), ``ik_seconds``, ``cycle_seconds``, ``ik_calls``."""
 
 
 class GraspPlannerPolicy:
@@ -119,6 +125,15 @@ class GraspPlannerPolicy:
         grip_settle_time: s the gripper opening must stay within ``GRIP_STILL`` per cycle
             (closing has stopped: the jaws squeeze something) before the release flag is set
             and the arm stops following the object (see the module docstring).
+        grip_width_tolerance: m the settled gripper opening may differ from the trajectory's
+            expected width (``GraspHypotheses.openings[:, -1]``; wider only counts where the
+            scan saw both jaw faces) before the grasp is rejected (before the release: the
+            person still holds the object), the trajectory penalised by
+            ``unreachable_penalty`` for the rest of the episode and the object tracked again;
+            ``inf`` never (an unsettled close is rejected all the same). Set from 140 trials
+            on seeds 3000-3019 (not the benchmark's): successful grips closed within
+            -2.4 ... +12.3 mm of the expected width (one at +20.1), while half of the 8 drops
+            closed 13.6-31.0 mm off.
         regrasp_distance: m the tracked object may move while the arm holds it still before
             the planner decides the person still holds it (not both fingers touched, so the
             env did not let go), opens and plans again; ``inf`` never. Kept above the
@@ -167,6 +182,7 @@ class GraspPlannerPolicy:
         permit_grasp: bool = True,
         grip_settle_time: float = 0.1,
         regrasp_distance: float = 0.04,
+        grip_width_tolerance: float = 0.012,
         jaw_symmetry: bool = True,
         feasibility: bool = True,
         antipodal: bool = True,
@@ -222,6 +238,12 @@ class GraspPlannerPolicy:
                 f"regrasp_distance must be a number > 0 m (or inf), got {regrasp_distance!r}"
             )
         self.regrasp_distance = float(regrasp_distance)
+        if not (isinstance(grip_width_tolerance, int | float) and grip_width_tolerance > 0):
+            raise InvalidArgumentError(
+                f"grip_width_tolerance must be a number > 0 m (or inf), got "
+                f"{grip_width_tolerance!r}"
+            )
+        self.grip_width_tolerance = float(grip_width_tolerance)
         # the tracker reports a pose captured after the hold began this long after it began
         self._anchor_delay = self.env.tracker_latency + 2.0 / self.env.tracker_hz
         self.jaw_symmetry = bool(jaw_symmetry)
@@ -241,16 +263,19 @@ class GraspPlannerPolicy:
         self.switches = 0
         self.aborts = 0
         self.regrasps = 0
+        self.grip_rejections = 0
         self.ik_calls = 0
         self.path: np.ndarray | None = None
         self.path_index = 0
         self.command: np.ndarray | None = None
         self.ik_state = None
         self.grip_state = None
+        self._grip_q: np.ndarray | None = None  # (m, 7) the grasp's joint solutions
         self.last_solution: np.ndarray | None = None
         self.last_errors: np.ndarray | None = None
         self.last_tool: np.ndarray | None = None  # (N, 7) FK of each approach solution
         self.flipped: np.ndarray | None = None  # (N,) bool: follow the jaw-symmetric copy
+        self.rejected: np.ndarray | None = None  # (N,) bool: closed off its expected width
         self.selector = HysteresisSelector(self.delta_w if math.isfinite(self.delta_w) else 0.0)
         self._track_history: list[tuple[float, np.ndarray]] = []
         self._time = 0.0
@@ -290,6 +315,7 @@ class GraspPlannerPolicy:
                               self.global_planning_time, margin=self.planner_margin)  # fmt: skip
         self.command = np.clip(obs["observation"][OBS_SLICES["joint_angles"]], self.low, self.high)
         self.flipped = np.zeros(len(self.hypotheses), dtype=bool)
+        self.rejected = np.zeros(len(self.hypotheses), dtype=bool)
 
     # ------------------------------------------------------------------ Algorithm 1
     def act(self, obs: dict, info: dict | None = None) -> np.ndarray:
@@ -320,21 +346,29 @@ class GraspPlannerPolicy:
             self._grip_still = self._grip_still + self.dt if still else 0.0
             self._last_opening = opening
             holds = opening > CLOSED_ON_NOTHING
-            if holds and (self._grip_still >= self.grip_settle_time or self.phase_time > 1.5):
+            settled = self._grip_still >= self.grip_settle_time
+            if holds and settled and self._expected_width(opening):
                 # the jaws squeeze the object: ask the person to let go, stop following it
                 self._enter("hold")
                 goal, release = self.command.copy(), 1.0
-            elif self.phase_time > 1.5:  # closed on nothing: back to tracking
-                self._enter("track")
-                self.selector.reset()
+            elif (holds and settled) or self.phase_time > CLOSE_TIMEOUT:
+                # closed off the expected width (caught askew or by a corner), never settled
+                # (one finger pushing the object around) or on nothing: the person still
+                # holds it; open and track again, this trajectory marked as failed
+                if holds:
+                    self.grip_rejections += 1
+                    self.rejected[self.selector.current] = True
+                self._enter("retreat")
+                gripper = 1.0
+        elif self.phase == "retreat":
+            goal = self._retreat_cycle(object_pose, record)
         else:  # hold: keep the arm still with the object in the closed gripper
             goal = self.command.copy()
             gripper, release = -1.0, 1.0
             record.update(planner="hold")
             if self._person_still_holds(tracked):
                 self.regrasps += 1
-                self._enter("track")
-                self.selector.reset()
+                self._enter("retreat")
         step = np.clip((goal - self.command) / self.max_step, -1.0, 1.0)
         self.command = np.clip(self.command + step * self.max_step, self.low, self.high)
         record["cycle_seconds"] = time.perf_counter() - start
@@ -399,7 +433,8 @@ class GraspPlannerPolicy:
             & (geometry.rotation_error(grip_tool, world[:, -1]) < self.grip_tolerance[1])
             & ~result.collides.reshape(n, m)[:, -1]
         )
-        errors = paper_errors + np.where(executable, 0.0, self.unreachable_penalty)
+        usable = executable & ~self.rejected
+        errors = paper_errors + np.where(usable, 0.0, self.unreachable_penalty)
         self.last_errors = errors
         if math.isfinite(self.delta_w) or self.selector.current is None:
             r, changed = self.selector.select(errors)  # eq. (10)
@@ -535,9 +570,36 @@ class GraspPlannerPolicy:
                 self._enter("close")
             elif self.phase_time >= self.approach_time + 1.5:
                 self.aborts += 1
-                self._enter("track")
-                self.selector.reset()
+                self._enter("retreat")
         return goal
+
+    def _retreat_cycle(self, object_pose, record) -> np.ndarray:
+        """Back out along the grasp trajectory (grip to approach waypoint, relative to the
+        moving object, gripper open) over ``approach_time``, then track again: the way in was
+        free of the person's hand, a direct return to tracking from between the jaws is not
+        (traced: after rejected grips on the can and the bar the arm touched the hand)."""
+        if self.selector.current is None:  # nothing was followed: nothing to back out of
+            self._enter("track")
+            return self.command.copy()
+        done = min(self.phase_time / self.approach_time, 1.0)
+        goal = self._grip_goal(object_pose, 1.0 - float(min_jerk(np.array(done))), record)
+        record["planner"] = "retreat"
+        if done >= 1.0:
+            self._enter("track")
+            self.selector.reset()
+        return goal
+
+    def _expected_width(self, opening: float) -> bool:
+        """Did the gripper close (``opening``, m) to within ``grip_width_tolerance`` of the
+        current trajectory's expected width? Wider than expected counts only for antipodal
+        grips (both jaw faces seen in the scan); otherwise the far side was never seen and
+        the object may be wider than the visible slab (traced: on a bar whose scan showed no
+        antipodal grip, fallback grips expected 1.4-4 mm and closed at 24-46 mm)."""
+        expected = float(self.hypotheses.openings[self.selector.current, -1])
+        if opening < expected - self.grip_width_tolerance:
+            return False
+        both_faces_seen = self.antipodal and not self.antipodal_fallback
+        return not both_faces_seen or opening <= expected + self.grip_width_tolerance
 
     def _person_still_holds(self, tracked: np.ndarray) -> bool:
         """While the arm holds still: has the tracked object (``(7,)``, as the tracker reports
@@ -573,6 +635,7 @@ class GraspPlannerPolicy:
             "ik_calls": self.ik_calls,
             "aborted_approaches": self.aborts,
             "regrasps": self.regrasps,
+            "grip_rejections": self.grip_rejections,
             "antipodal_fallback": bool(getattr(self, "antipodal_fallback", False)),
             "feasible_hypotheses": None
             if self.feasibility_report is None
