@@ -188,7 +188,7 @@ def _jaw_slab(local: np.ndarray, pads: PadGeometry) -> np.ndarray:
 def _to_tool(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Object-frame points ``(K, 3)`` in tool frames ``(C, 7)``: ``(C, K, 3)``."""
     rot = geometry.as_rotation(poses[:, :4]).as_matrix()  # (C, 3, 3)
-    return np.einsum("cji,ckj->cki", rot, points[None] - poses[:, None, 4:])
+    return (points[None] - poses[:, None, 4:]) @ rot  # = einsum("cji,ckj->cki"), BLAS-batched
 
 
 def _contact_features(
@@ -198,8 +198,8 @@ def _contact_features(
     candidates and ``(Q,)`` the candidate each belongs to."""
     local = _to_tool(poses, features.points)  # (C, K, 3)
     rot = geometry.as_rotation(poses[:, :4]).as_matrix()
-    normals = np.einsum("cji,kj->cki", rot, features.normals)
-    tangents = np.einsum("cji,kj->cki", rot, features.tangents)
+    normals = features.normals @ rot  # (C, K, 3) in the tool frames
+    tangents = features.tangents @ rot
     slab = _jaw_slab(local, pads)
     out_f, out_c = [], []
     for sign in (1.0, -1.0):
@@ -246,7 +246,7 @@ def _fit_jaws(poses: np.ndarray, features: SurfaceFeatures, pads: PadGeometry):
     palm = (local[..., 2] < pads.palm_z) & (local[..., 2] > pads.palm_z - 0.05)
     palm &= (np.abs(local[..., 0]) < 0.03) & (np.abs(centred) < MAX_OPENING / 2 + 0.012)
     rot = geometry.as_rotation(poses[:, :4]).as_matrix()  # (C, 3, 3)
-    normal_y = np.einsum("cj,kj->ck", rot[:, :, 1], features.normals)  # (C, K) along the jaw
+    normal_y = rot[:, :, 1] @ features.normals.T  # (C, K) along the jaw
     cos = math.cos(ANTIPODAL_ANGLE)
     sides = []
     for face, sign in ((high, 1.0), (low, -1.0)):
