@@ -129,11 +129,11 @@ class GraspPlannerPolicy:
             expected width (``GraspHypotheses.openings[:, -1]``; wider only counts where the
             scan saw both jaw faces) before the grasp is rejected (before the release: the
             person still holds the object), the trajectory penalised by
-            ``unreachable_penalty`` for the rest of the episode and the object tracked again;
-            ``inf`` never (an unsettled close is rejected all the same). Set from 140 trials
-            on seeds 3000-3019 (not the benchmark's): successful grips closed within
-            -2.4 ... +12.3 mm of the expected width (one at +20.1), while half of the 8 drops
-            closed 13.6-31.0 mm off.
+            ``unreachable_penalty`` for the rest of the episode, the arm backed out along it
+            and the object tracked again; ``inf`` never (an unsettled close is rejected all the
+            same). Set from 140 trials on seeds 3000-3019 (not the benchmark's): successful
+            grips closed within -2.4 ... +12.3 mm of the expected width (one at +20.1), while
+            half of the 8 drops closed 13.6-31.0 mm off.
         regrasp_distance: m the tracked object may move while the arm holds it still before
             the planner decides the person still holds it (not both fingers touched, so the
             env did not let go), opens and plans again; ``inf`` never. Kept above the
@@ -275,7 +275,7 @@ class GraspPlannerPolicy:
         self.last_errors: np.ndarray | None = None
         self.last_tool: np.ndarray | None = None  # (N, 7) FK of each approach solution
         self.flipped: np.ndarray | None = None  # (N,) bool: follow the jaw-symmetric copy
-        self.rejected: np.ndarray | None = None  # (N,) bool: closed off its expected width
+        self.rejected: np.ndarray | None = None  # (N,) bool: its grip was rejected
         self.selector = HysteresisSelector(self.delta_w if math.isfinite(self.delta_w) else 0.0)
         self._track_history: list[tuple[float, np.ndarray]] = []
         self._time = 0.0
@@ -354,7 +354,7 @@ class GraspPlannerPolicy:
             elif (holds and settled) or self.phase_time > CLOSE_TIMEOUT:
                 # closed off the expected width (caught askew or by a corner), never settled
                 # (one finger pushing the object around) or on nothing: the person still
-                # holds it; open and track again, this trajectory marked as failed
+                # holds it; open, back out and track again, this trajectory marked as failed
                 if holds:
                     self.grip_rejections += 1
                     self.rejected[self.selector.current] = True
@@ -576,8 +576,9 @@ class GraspPlannerPolicy:
     def _retreat_cycle(self, object_pose, record) -> np.ndarray:
         """Back out along the grasp trajectory (grip to approach waypoint, relative to the
         moving object, gripper open) over ``approach_time``, then track again: the way in was
-        free of the person's hand, a direct return to tracking from between the jaws is not
-        (traced: after rejected grips on the can and the bar the arm touched the hand)."""
+        free of the person's hand, a direct return to tracking from between the jaws need not
+        be (development runs, seeds 3 and 4, before this was added: 2 of the 9 trials with a
+        rejected grip ended touching the person's hand; after it: 0 of 6)."""
         if self.selector.current is None:  # nothing was followed: nothing to back out of
             self._enter("track")
             return self.command.copy()
