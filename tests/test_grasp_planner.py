@@ -329,7 +329,7 @@ def _closed_at(policy, obs, info, opening: float) -> np.ndarray:
 
 def test_a_grip_that_closes_off_its_expected_width_or_never_settles_is_rejected():
     """The gripper settles at the trajectory's expected width: release and hold. Settled
-    2 cm narrower (a corner caught): no release, the trajectory is marked and tracking resumes;
+    2 cm narrower (a corner caught): no release, the trajectory is marked and the arm backs out;
     2 cm wider counts only when the scan saw both jaw faces (antipodal grips); an opening still
     changing after CLOSE_TIMEOUT is rejected without a release."""
     from baselines.grasp_planner.policy import CLOSE_TIMEOUT, GraspPlannerPolicy
