@@ -232,7 +232,9 @@ class GraspPlannerPolicy:
         self.replan_interval = check_threshold("replan_interval", replan_interval, 0.0, 10.0)
         self.collision_margin = float(collision_margin)
         self.permit_grasp = bool(permit_grasp)
-        self.grip_settle_time = check_threshold("grip_settle_time", grip_settle_time, 0.0, 1.5)
+        self.grip_settle_time = check_threshold(
+            "grip_settle_time", grip_settle_time, 0.0, CLOSE_TIMEOUT
+        )  # must fit in the close
         if not (isinstance(regrasp_distance, int | float) and regrasp_distance > 0):
             raise InvalidArgumentError(
                 f"regrasp_distance must be a number > 0 m (or inf), got {regrasp_distance!r}"
@@ -556,7 +558,7 @@ class GraspPlannerPolicy:
 
     def _approach_cycle(self, object_pose, tool, record) -> np.ndarray:
         """Approach along the min-jerk profile; close once the tool is at the grip waypoint
-        (``grip_tolerance``), or give up after ``approach_time + 1.5`` s and track again (closing
+        (``grip_tolerance``), or give up after ``approach_time + 1.5`` s and back out (closing
         where the arm could not follow would pinch the object's edge or nothing)."""
         fraction = float(min_jerk(np.array(min(self.phase_time / self.approach_time, 1.0))))
         goal = self._grip_goal(object_pose, fraction, record)
