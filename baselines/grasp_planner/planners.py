@@ -126,9 +126,12 @@ class PRMPlanner:
 
     A free straight segment is returned without building a roadmap (what a PRM query would find
     first anyway). Otherwise OMPL's PRM plans for ``planning_time`` s with a state validity
-    checker that calls the collision query for one state, the path is shortened by OMPL's
-    simplifier, and the result is re-checked densified at ``resolution`` (OMPL checks motions at
-    a fraction of the space's extent): a path that fails the fine check is rejected.
+    checker that calls the collision query for one state and a motion validator that checks each
+    roadmap edge (and each shortcut of OMPL's simplifier) with :func:`segment_free`, densified at
+    ``resolution``, in one batched query. OMPL's own motion check samples an edge at a fraction of
+    the space's extent, which is coarser than ``resolution``: a path it accepted failed the fine
+    re-check in about one query in 20-40, so the edges are checked with the same function as the
+    result. The result is still re-checked as a whole.
 
     Args:
         checker: the batched collision query.
@@ -201,7 +204,7 @@ class PRMPlanner:
             start, object_pose, opening, person
         ):  # a colliding start is left to the local planner's escape
             return PlanResult(None, "failed", time.perf_counter() - t0)
-        og = self._og
+        ob, og = self._ob, self._og
         setup = og.SimpleSetup(self.space)
 
         def valid(state) -> bool:
@@ -209,13 +212,24 @@ class PRMPlanner:
             return self._valid(q, object_pose, opening, person)
 
         setup.setStateValidityChecker(valid)
+        info = setup.getSpaceInformation()
+        planner = self
+
+        class EdgeValidator(ob.MotionValidator):
+            """An edge is valid when :func:`segment_free` passes it at ``resolution``."""
+
+            def checkMotion(self, s1, s2, *last_valid) -> bool:  # noqa: N802 - OMPL's name
+                edge = np.array([[s1[i] for i in range(7)], [s2[i] for i in range(7)]])
+                planner.checks += 1
+                return segment_free(planner.checker, edge, object_pose, opening, planner.margin,
+                                    planner.resolution, person)  # fmt: skip
+
+        edge_validator = EdgeValidator(info)  # kept alive for the whole solve
+        info.setMotionValidator(edge_validator)
         s, g = self.space.allocState(), self.space.allocState()
         for i in range(7):
             s[i], g[i] = float(start[i]), float(goal[i])
         setup.setStartAndGoalStates(s, g)
-        info = setup.getSpaceInformation()
-        extent = float(np.linalg.norm(self.limits[:, 1] - self.limits[:, 0]))
-        info.setStateValidityCheckingResolution(min(0.5, self.resolution * 2 / extent))
         setup.setPlanner(og.PRM(info))
         solved = setup.solve(self.planning_time)
         if not solved or not setup.haveExactSolutionPath():
