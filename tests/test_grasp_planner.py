@@ -282,6 +282,8 @@ def test_bad_input_gives_clear_errors():
         GraspPlannerPolicy(env, regrasp_distance=0.0)
     with pytest.raises(InvalidArgumentError, match="grip_width_tolerance"):
         GraspPlannerPolicy(env, grip_width_tolerance=-0.01)
+    with pytest.raises(InvalidArgumentError, match="person_margin"):
+        GraspPlannerPolicy(env, person_margin=-0.01)
     env.close()
 
 

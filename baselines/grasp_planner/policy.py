@@ -149,6 +149,8 @@ class GraspPlannerPolicy:
         feasibility: follow the first N *executable* trajectories (:mod:`.feasibility`: grips
             backed off where the hand would enter the cloud, none at the person's hand);
             False: the generator's first N, as the paper.
+        person_margin: m of clearance the open gripper must keep from the person's hand at a
+            trajectory's approach and grip waypoints for it to count as executable.
         antipodal: generate antipodal grips only (:func:`.contact_model._fit_jaws`; False:
             the learned ranking alone, as the paper).
         polish: one batched Gauss-Newton step after the DE generations of each cycle (the
@@ -185,6 +187,7 @@ class GraspPlannerPolicy:
         grip_width_tolerance: float = 0.012,
         jaw_symmetry: bool = True,
         feasibility: bool = True,
+        person_margin: float = 0.02,
         antipodal: bool = True,
         polish: bool = True,
         seed: int = 0,
@@ -250,6 +253,11 @@ class GraspPlannerPolicy:
         self._anchor_delay = self.env.tracker_latency + 2.0 / self.env.tracker_hz
         self.jaw_symmetry = bool(jaw_symmetry)
         self.feasibility = bool(feasibility)
+        if not (isinstance(person_margin, int | float) and 0 <= person_margin < 0.5):
+            raise InvalidArgumentError(
+                f"person_margin must be in [0, 0.5) m, got {person_margin!r}"
+            )
+        self.person_margin = float(person_margin)
         self.antipodal = bool(antipodal)
         self.feasibility_report = None
         self.checker = None
@@ -297,7 +305,11 @@ class GraspPlannerPolicy:
         if self.feasibility:
             ranked = self.generator.generate(features, None, antipodal=self.antipodal)
             hypotheses, self.feasibility_report = executable_hypotheses(
-                ranked, self.n_hypotheses, self.kinematics, self.checker
+                ranked,
+                self.n_hypotheses,
+                self.kinematics,
+                self.checker,
+                person_margin=self.person_margin,
             )
             self.antipodal_fallback = self.generator.antipodal_fallback
         else:
