@@ -151,12 +151,19 @@ def test_prm_path_is_collision_free_at_a_fine_resolution(scene):
         if free is not None:
             break
     assert free is not None
-    planner = PRMPlanner(checker, kinematics.joint_limits, planning_time=2.0)
-    plan = planner.plan(free, blocked, pose, 0.0)
-    assert plan.method == "prm" and plan.path is not None
-    assert np.allclose(plan.path[0], free) and np.allclose(plan.path[-1], blocked)
-    states = densify(plan.path, 0.005)  # four times finer than the planner's own check
-    assert not checker.check(states, pose).collides(0.0).any()
+    # a 5 mm margin: what the planner's 0.02 rad sampling guarantees is that margin at its
+    # states, not zero clearance everywhere (at margin 0, 1 of 150 paths dipped 2e-7 m into an
+    # obstacle between them)
+    planner = PRMPlanner(checker, kinematics.joint_limits, planning_time=2.0, margin=0.005)
+    # OMPL samples a new roadmap per query: every one of several must succeed (with OMPL's
+    # own, coarser motion check about one query in 20-40 returned a path the fine re-check
+    # rejected)
+    for _ in range(5):
+        plan = planner.plan(free, blocked, pose, 0.0)
+        assert plan.method == "prm" and plan.path is not None
+        assert np.allclose(plan.path[0], free) and np.allclose(plan.path[-1], blocked)
+        states = densify(plan.path, 0.005)  # four times finer than the planner's own check
+        assert not checker.check(states, pose).collides(0.0).any()
 
 
 # ---------------------------------------------------------------------- grasp generation
