@@ -11,8 +11,12 @@
   never switch, always switch = delta_w 0, Jacobian IK) on ``--baseline-episodes`` trials per
   object, each with an exact McNemar p against the planner on the same (object, seed) trials.
 - Table 2: N = 10 / 20 / 30 on the semi-controlled tracks (``track_translate`` +
-  ``track_rotate``, tracking only for ``--track-seconds``) of big can, dishwash, lego toy:
-  switches and average task-space error (eq. 9 of the followed trajectory).
+  ``track_rotate``, tracking only for ``--track-seconds``, ``--track-seeds`` seeded
+  episodes per track) of big can, dishwash, lego toy: switches (summed over the cell's tracks)
+  and average task-space error (eq. 9 of the followed trajectory; JSON adds its median). One
+  seed per track (the default, for the 20-min budget) leaves the trends to a few transients:
+  on seeds 3000-3003 (8 tracks per cell, ~20 min for Tables 2-3 alone) big can's switches fell
+  59 / 50 / 44 / 37 with delta_c, one seed's did not.
 - Table 3: delta_c = 0.2 / 0.4 / 0.6 / 0.8 at N = 20, same tracks.
 - Speed: success and time to the release against object speed for linear, sinusoid, circular.
 - IK: DE (paper / with Gauss-Newton polish) vs mink Jacobian IK on the first 20 grasps.
@@ -57,7 +61,12 @@ def _track_stats(results: list[dict]) -> dict:
     switches = sum(e["summary"]["switches"] for r in results for e in r["episodes"])
     errors = [e["summary"]["task_error"] for r in results for e in r["episodes"]
               if e["summary"]["task_error"] is not None]  # fmt: skip
-    return {"switches": int(switches), "task_error": float(np.mean(errors)) if errors else None}
+    return {
+        "switches": int(switches),
+        "task_error": float(np.mean(errors)) if errors else None,
+        "task_error_median": float(np.median(errors)) if errors else None,
+        "tracks": sum(len(r["episodes"]) for r in results),
+    }
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -68,6 +77,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--episodes", type=int, default=None, help="Table 1 trials per object")
     parser.add_argument("--baseline-episodes", type=int, default=None)
     parser.add_argument("--track-seconds", type=float, default=None)
+    parser.add_argument("--track-seeds", type=int, default=1,
+                        help="Tables 2-3: seeded episodes per track and cell")  # fmt: skip
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     parser.add_argument("--out", type=Path, default=Path("runs/bench_handover"))
     parser.add_argument("--json", type=Path, default=None)
@@ -81,6 +92,9 @@ def main(argv: list[str] | None = None) -> dict:
     episodes = args.episodes or (1 if quick else 10)
     base_episodes = args.baseline_episodes or (1 if quick else 3)
     track_seconds = args.track_seconds or (4.0 if quick else 20.0)
+    if args.track_seeds < 1:
+        parser.error(f"--track-seeds must be >= 1, got {args.track_seeds}")
+    track_seeds = [1000 * args.seed + i for i in range(args.track_seeds)]
     seeds = [1000 * args.seed + i for i in range(episodes)]
     speeds = (0.05, 0.1) if quick else (0.05, 0.1, 0.2)
     speed_objects = ("big_can",) if quick else TRACK_OBJECTS
@@ -101,12 +115,12 @@ def main(argv: list[str] | None = None) -> dict:
         for track in tracks:
             for n in (10, 20, 30) if {"table2", "table3"} & sections else ():
                 jobs.append(("planner", obj, track, {}, {"n_hypotheses": n, "permit_grasp": False},
-                             seeds[:1], track_seconds, f"table2:{n}"))  # fmt: skip
+                             track_seeds, track_seconds, f"table2:{n}"))  # fmt: skip
             for delta in (0.2, 0.4, 0.6, 0.8) if "table3" in sections else ():
                 if delta == 0.2:
                     continue  # the same run as Table 2's N = 20
                 jobs.append(("planner", obj, track, {}, {"delta_c": delta, "permit_grasp": False},
-                             seeds[:1], track_seconds, f"table3:{delta}"))  # fmt: skip
+                             track_seeds, track_seconds, f"table3:{delta}"))  # fmt: skip
     for motion in ("linear", "sinusoid", "circular") if "speed" in sections else ():
         for speed in speeds:
             for obj in speed_objects:
@@ -184,9 +198,10 @@ def main(argv: list[str] | None = None) -> dict:
         if table3[obj]:
             table3[obj]["0.2"] = table2[obj]["20"]
             table3[obj] = {k: table3[obj][k] for k in ("0.2", "0.4", "0.6", "0.8")}
-    for title, table, label in (("Table 2: hypotheses N (tracks)", table2, "N"),
-                                ("Table 3: switching threshold delta_c, N = 20", table3,
-                                 "delta_c")):  # fmt: skip
+    per_cell = f"{len(tracks) * args.track_seeds} tracks of {track_seconds:g} s per cell"
+    for title, table, label in ((f"Table 2: hypotheses N ({per_cell})", table2, "N"),
+                                (f"Table 3: switching threshold delta_c, N = 20 ({per_cell})",
+                                 table3, "delta_c")):  # fmt: skip
         lines += ["", f"## {title}", "", f"| object | {label} | switches | avg task-space error |",
                   "|---|---|---|---|"]  # fmt: skip
         for obj, rows in table.items():
@@ -244,6 +259,7 @@ def main(argv: list[str] | None = None) -> dict:
            "baselines": baselines, "ik": ik,
            "settings": {"seed": args.seed, "quick": quick, "episodes": episodes,
                         "baseline_episodes": base_episodes, "track_seconds": track_seconds,
+                        "track_seeds": args.track_seeds,
                         "machine": platform.platform(), "load": os.getloadavg()}}  # fmt: skip
     if args.json is not None:
         with atomic_path(args.json, suffix=".json") as tmp:
