@@ -16,7 +16,7 @@
   and average task-space error (eq. 9 of the followed trajectory; JSON adds its median). One
   seed per track (the default, for the 20-min budget) leaves the trends to a few transients:
   on seeds 3000-3003 (8 tracks per cell, ~20 min for Tables 2-3 alone) big can's switches fell
-  59 / 50 / 44 / 37 with delta_c, one seed's did not.
+  59 / 50 / 44 / 37 with delta_c, on seed 1's two tracks they did not (12 / 13 / 14 / 10).
 - Table 3: delta_c = 0.2 / 0.4 / 0.6 / 0.8 at N = 20, same tracks.
 - Speed: success and time to the release against object speed for linear, sinusoid, circular.
 - IK: DE (paper / with Gauss-Newton polish) vs mink Jacobian IK on the first 20 grasps.

@@ -216,7 +216,9 @@ class PRMPlanner:
         planner = self
 
         class EdgeValidator(ob.MotionValidator):
-            """An edge is valid when :func:`segment_free` passes it at ``resolution``."""
+            """An edge is valid when :func:`segment_free` passes it at ``resolution``. The
+            overload with a last-valid state is not filled in (PRM and the simplifier's
+            shortcuts call the two-state form)."""
 
             def checkMotion(self, s1, s2, *last_valid) -> bool:  # noqa: N802 - OMPL's name
                 edge = np.array([[s1[i] for i in range(7)], [s2[i] for i in range(7)]])
