@@ -302,8 +302,7 @@ def test_the_hold_reopens_when_the_tracked_object_keeps_moving():
     env = gym.make("kopt_gym/Handover-v0", object="can")
     policy = GraspPlannerPolicy(env, regrasp_distance=0.02)
     obs, info = env.reset(seed=0)
-    policy.reset(obs, info)
-    policy.selector.select(np.arange(len(policy.hypotheses), dtype=float))  # r = 0
+    _reset_following_first(policy, obs, info)
     policy._enter("hold")  # as after a close whose opening settled
     cycles = int(math.ceil(policy._anchor_delay / policy.dt)) + 3
     for _ in range(cycles):
@@ -320,6 +319,12 @@ def test_the_hold_reopens_when_the_tracked_object_keeps_moving():
         policy.act(moved, info)
     assert policy.phase == "track"  # backed out along the grasp trajectory: track again
     env.close()
+
+
+def _reset_following_first(policy, obs, info) -> None:
+    """Reset ``policy`` and make it follow trajectory r = 0."""
+    policy.reset(obs, info)
+    policy.selector.select(np.arange(len(policy.hypotheses), dtype=float))
 
 
 def _closed_at(policy, obs, info, opening: float) -> np.ndarray:
@@ -346,27 +351,23 @@ def test_a_grip_that_closes_off_its_expected_width_or_never_settles_is_rejected(
     env = gym.make("kopt_gym/Handover-v0", object="can")
     policy = GraspPlannerPolicy(env)
     obs, info = env.reset(seed=0)
-    policy.reset(obs, info)
+    _reset_following_first(policy, obs, info)
     assert not policy.antipodal_fallback
-    policy.selector.select(np.arange(len(policy.hypotheses), dtype=float))  # r = 0
     expected = float(policy.hypotheses.openings[0, -1])
     action = _closed_at(policy, obs, info, expected + 0.004)
     assert policy.phase == "hold" and action[8] == 1.0  # released
     for off in (-0.02, 0.02):
-        policy.reset(obs, info)
-        policy.selector.select(np.arange(len(policy.hypotheses), dtype=float))
+        _reset_following_first(policy, obs, info)
         action = _closed_at(policy, obs, info, expected + off)
         assert policy.phase == "retreat" and action[7] == 1.0 and action[8] == -1.0
         assert policy.rejected[0] and policy.summary()["grip_rejections"] == 1
     # a one-sided scan: a wider object than the visible slab is no reason to reject
-    policy.reset(obs, info)
-    policy.selector.select(np.arange(len(policy.hypotheses), dtype=float))
+    _reset_following_first(policy, obs, info)
     policy.antipodal_fallback = True
     _closed_at(policy, obs, info, expected + 0.02)
     assert policy.phase == "hold"
     # an opening that never settles (one finger pushing the object around): no release
-    policy.reset(obs, info)
-    policy.selector.select(np.arange(len(policy.hypotheses), dtype=float))
+    _reset_following_first(policy, obs, info)
     policy._enter("close")
     observation = obs["observation"].copy()
     releases = []

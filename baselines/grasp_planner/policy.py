@@ -253,11 +253,7 @@ class GraspPlannerPolicy:
         self._anchor_delay = self.env.tracker_latency + 2.0 / self.env.tracker_hz
         self.jaw_symmetry = bool(jaw_symmetry)
         self.feasibility = bool(feasibility)
-        if not (isinstance(person_margin, int | float) and 0 <= person_margin < 0.5):
-            raise InvalidArgumentError(
-                f"person_margin must be in [0, 0.5) m, got {person_margin!r}"
-            )
-        self.person_margin = float(person_margin)
+        self.person_margin = check_threshold("person_margin", person_margin, 0.0, 0.5)
         self.antipodal = bool(antipodal)
         self.feasibility_report = None
         self.checker = None
