@@ -4,11 +4,13 @@
 - Table 1: ``--episodes`` trials per test object on ``random`` motion (nominal speed of
   ``baselines.handover_benchmark.MOTION_SETTINGS``): switches (global plans, eq. 11) in the first
   three trials, success rate (pooled over objects with a Wilson 95 % interval), failure
-  categories, regrasps (reopened holds) and rejected grips (closed off their expected width or
-  never settled: reopened before the release); the baselines (scripted reference policy with
-  the true pose, ``paper`` = Algorithm 1 as published (pure DE IK on the raw tracked pose, the
-  generator's first N, no antipodal / executability / jaw-symmetry / width tests), fixed grasp =
-  never switch, always switch = delta_w 0, Jacobian IK) on ``--baseline-episodes`` trials per
+  categories with the planner's phase at each failure (``track``, ``approach``, ``close``,
+  ``hold``, ``retreat``; JSON ``failure_phases``), regrasps (reopened holds) and rejected
+  grips (closed off their expected width or never settled: reopened before the release); the
+  baselines (scripted reference policy with the true pose, ``paper`` = Algorithm 1 as published
+  (pure DE IK on the raw tracked pose, the generator's first N, no antipodal / executability /
+  jaw-symmetry / width tests), fixed grasp = never switch, always switch = delta_w 0, Jacobian
+  IK) on ``--baseline-episodes`` trials per
   object, each with an exact McNemar p against the planner on the same (object, seed) trials.
 - Table 2: N = 10 / 20 / 30 on the semi-controlled tracks (``track_translate`` +
   ``track_rotate``, tracking only for ``--track-seconds``, ``--track-seeds`` seeded
@@ -144,12 +146,14 @@ def main(argv: list[str] | None = None) -> dict:
         sw = [e["summary"]["switches"] for e in eps[:3]]
         rate = counts["success"] / len(eps)
         fails = {o: c for o, c in counts.items() if o != "success" and c}
+        phases = _failure_phases(eps)
         regrasps = sum(e["summary"].get("regrasps", 0) for e in eps)
         rejected = sum(e["summary"].get("grip_rejections", 0) for e in eps)
         table1[job[1]] = {"success_rate": rate, "switches": sw, "failures": fails,
-                          "regrasps": regrasps, "grip_rejections": rejected}  # fmt: skip
+                          "failure_phases": phases, "regrasps": regrasps,
+                          "grip_rejections": rejected}  # fmt: skip
         lines.append(f"| {job[1]} | {' / '.join(map(str, sw))} | {100 * rate:.0f} | "
-                     f"{fails or '-'} | {regrasps} | {rejected} |")  # fmt: skip
+                     f"{_format_failures(fails, phases)} | {regrasps} | {rejected} |")  # fmt: skip
     table1_overall = None
     if table1:
         trials = [e for _, r in by_tag["table1"] for e in r["episodes"]]
@@ -266,6 +270,30 @@ def main(argv: list[str] | None = None) -> dict:
             tmp.write_text(json.dumps(to_jsonable(out), indent=1))
         _figures(by_tag, speed, args.json.with_suffix(""), args.seed)
     return out
+
+
+def _failure_phases(episodes: list[dict]) -> dict[str, dict[str, int]]:
+    """``{outcome: {phase: count}}`` of the failed episodes: the planner's phase at the last
+    cycle (``final_phase`` of its summary; ``unknown`` for results cached before it was
+    recorded)."""
+    phases: dict[str, dict[str, int]] = {}
+    for e in episodes:
+        if e["outcome"] != "success":
+            phase = e["summary"].get("final_phase") or "unknown"
+            cell = phases.setdefault(e["outcome"], {})
+            cell[phase] = cell.get(phase, 0) + 1
+    return phases
+
+
+def _format_failures(fails: dict[str, int], phases: dict[str, dict[str, int]]) -> str:
+    """``collided_person 2 (approach 1, close 1); dropped 1 (hold 1)`` or ``-``."""
+    if not fails:
+        return "-"
+    parts = []
+    for outcome, count in fails.items():
+        where = ", ".join(f"{p} {c}" for p, c in sorted(phases.get(outcome, {}).items()))
+        parts.append(f"{outcome} {count}" + (f" ({where})" if where else ""))
+    return "; ".join(parts)
 
 
 def _mcnemar(ours: list[dict], theirs: list[dict]) -> float | None:

@@ -405,6 +405,7 @@ def test_a_short_handover_of_a_slowly_moving_can_succeeds():
     # IK runs in every tracking cycle, not while the closed gripper holds the object.
     assert 0 < summary["ik_calls"] <= summary["cycles"]
     assert summary["task_error"] is not None and summary["task_error"] >= 0
+    assert summary["final_phase"] == "hold"  # it ended holding the released can
 
 
 def test_fig6_markers_are_drawn_in_the_frame():
@@ -449,3 +450,27 @@ def test_benchmark_pairs_trials_by_object_and_seed_for_mcnemar():
     assert bench_handover._mcnemar(ours, ours) == 1.0
     # a trial of another object never pairs with ours
     assert bench_handover._mcnemar(ours, [{**t, "object": "bar"} for t in theirs]) is None
+
+
+def test_table1_failures_name_the_phase_they_happened_in():
+    """Table 1's failure column counts each failure with the planner's phase at the end."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import bench_handover
+
+    def episode(outcome, phase):
+        return {"outcome": outcome, "summary": {"final_phase": phase}}
+
+    episodes = [episode("success", "hold"), episode("collided_person", "approach"),
+                episode("collided_person", "close"), episode("collided_person", "approach"),
+                episode("dropped", "hold"), {"outcome": "timeout", "summary": {}}]  # fmt: skip
+    phases = bench_handover._failure_phases(episodes)
+    assert phases == {"collided_person": {"approach": 2, "close": 1}, "dropped": {"hold": 1},
+                      "timeout": {"unknown": 1}}  # fmt: skip
+    fails = {"collided_person": 3, "dropped": 1, "timeout": 1}
+    assert bench_handover._format_failures(fails, phases) == (
+        "collided_person 3 (approach 2, close 1); dropped 1 (hold 1); timeout 1 (unknown 1)"
+    )
+    assert bench_handover._format_failures({}, {}) == "-"

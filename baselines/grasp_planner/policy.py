@@ -636,7 +636,9 @@ class GraspPlannerPolicy:
     # ------------------------------------------------------------------ reporting
     def summary(self) -> dict[str, Any]:
         """Switches (global plans, eq. 11), trajectory changes (eq. 10), mean task-space error
-        of the followed trajectory while tracking, IK calls, cycle time statistics (s)."""
+        of the followed trajectory while tracking, IK calls, cycle time statistics (s), and
+        ``final_phase``: where Algorithm 1 was at the last cycle (``track``, ``approach``,
+        ``close``, ``hold``, ``retreat``; for a failed episode, where it failed)."""
         track = [r for r in self.records if r["phase"] == "track" and "error" in r]
         cycle = np.array([r["cycle_seconds"] for r in self.records]) if self.records else None
         return {
@@ -652,6 +654,7 @@ class GraspPlannerPolicy:
             if self.feasibility_report is None
             else self.feasibility_report.feasible,
             "cycles": len(self.records),
+            "final_phase": self.records[-1]["phase"] if self.records else None,
             "cycle_ms_median": None if cycle is None else 1e3 * float(np.median(cycle)),
             "cycle_ms_mean": None if cycle is None else 1e3 * float(np.mean(cycle)),
         }
