@@ -10,8 +10,8 @@
   baselines (scripted reference policy with the true pose, ``paper`` = Algorithm 1 as published
   (pure DE IK on the raw tracked pose, the generator's first N, no antipodal / executability /
   jaw-symmetry / width tests), fixed grasp = never switch, always switch = delta_w 0, Jacobian
-  IK) on ``--baseline-episodes`` trials per
-  object, each with an exact McNemar p against the planner on the same (object, seed) trials.
+  IK) on ``--baseline-episodes`` trials per object, each with an exact McNemar p against the
+  planner on the same (object, seed) trials.
 - Table 2: N = 10 / 20 / 30 on the semi-controlled tracks (``track_translate`` +
   ``track_rotate``, tracking only for ``--track-seconds``, ``--track-seeds`` seeded
   episodes per track) of big can, dishwash, lego toy: switches (summed over the cell's tracks)
