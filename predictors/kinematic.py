@@ -143,6 +143,14 @@ class KinematicConfig:
             points can reach a sphere and must be evaluated.
         tolerance: poses whose deepest penetration is at most this (m) are returned unchanged
             without optimising (0: only penetration-free poses).
+        allowance: penetration into a finger sphere that eq. (9) does not count, m: every
+            sphere's radius is reduced by it (never below 0), so a corrected pose keeps up to
+            this much and is moved only by the excess. A squeezing hand sinks into the object
+            it holds (MuJoCo's soft contacts, and real finger pads), so a held object pushed to
+            zero penetration on every side is pushed out of the grasp; with an allowance the
+            grasp is kept. Depths in :class:`CorrectionResult` and ``tolerance`` are measured
+            on the reduced spheres (beyond the allowance). The ground is not affected. 0 (the
+            default) for pushes, where nothing squeezes.
         margin: safety margin of the point pre-selection, m.
         seed_spread: standard deviation of the swarm particles placed around the candidate
             corrections, m (quaternion components: ``seed_spread / 0.1``, the same motion 5 cm
@@ -169,6 +177,7 @@ class KinematicConfig:
     max_translation: float = 0.02
     max_rotation: float = 0.05
     tolerance: float = 0.0
+    allowance: float = 0.0
     margin: float = 0.001
     seed_spread: float = 0.002
     pso: PSOConfig = field(
@@ -208,6 +217,7 @@ class KinematicConfig:
             "c_direction_position",
             "c_direction_quaternion",
             "tolerance",
+            "allowance",
             "margin",
             "seed_spread",
         )
@@ -240,7 +250,8 @@ class CorrectionResult(NamedTuple):
         correction: ``(7,)`` ``T^{O_t,O'_t}`` in the object's body frame (identity if unchanged).
         cost_before: eq. (9) at the identity correction (the input pose).
         cost_after: eq. (9) at ``correction`` (<= ``cost_before``).
-        depth_before: deepest penetration of the input pose into a finger or the ground, m.
+        depth_before: deepest penetration of the input pose into a finger (beyond the config's
+            ``allowance``) or the ground, m.
         depth_after: the same for the corrected pose, m.
         n_evals: cost rows evaluated (0 on early exit).
         optimized: whether the swarm ran (False: the pose was feasible and returned as is).
@@ -391,6 +402,41 @@ class _Scene(NamedTuple):
 # optimiser
 
 
+class _Capsules(NamedTuple):
+    """K links whose spheres are chains along a segment, each scored as its capsule."""
+
+    first: np.ndarray  # (K,) index (into the M real spheres) of each link's first sphere
+    last: np.ndarray  # (K,) of its last
+    starts: np.ndarray  # (K,) index of each link's first sphere in link-major order (reduceat)
+    radius: np.ndarray  # (K,) m
+
+
+def _capsule_chains(links: LinkSpheres) -> _Capsules | None:
+    """The capsules of ``links`` if every link's spheres are 2 or more equal spheres with
+    collinear centres at most a radius apart (their union is the capsule to within a dent of
+    ``r - sqrt(r^2 - (s/2)^2)``, s the spacing), else None."""
+    link = links.link_of_sphere
+    starts = np.flatnonzero(np.diff(link, prepend=-1))
+    ends = np.append(starts[1:], len(link)) - 1
+    for a, b in zip(starts, ends, strict=True):
+        centres, radii = links.offsets[a : b + 1], links.radii[a : b + 1]
+        if b - a < 1 or np.ptp(radii) > 1e-12:
+            return None
+        axis = centres[-1] - centres[0]
+        length = float(np.linalg.norm(axis))
+        if length == 0.0:
+            return None
+        along = (centres - centres[0]) @ (axis / length)
+        off_axis = np.linalg.norm(centres - centres[0] - np.outer(along, axis / length), axis=1)
+        if (
+            off_axis.max() > 1e-9
+            or np.any(np.diff(along) <= 0.0)
+            or np.diff(along).max() > radii[0]
+        ):
+            return None
+    return _Capsules(starts, ends, starts, links.radii[starts].copy())
+
+
 class KinematicOptimizer:
     """Moves object poses out of fingers and the table with PSO on eq. (9) (paper, sec. IV).
 
@@ -402,7 +448,9 @@ class KinematicOptimizer:
         rng: seed or generator of the swarm; the same seed gives the same corrections.
         links: the spheres of K contact links for :meth:`correct_links` (their radii replace
             the checker's finger radii), or None: one sphere of the checker's finger radius at
-            each link's origin (a push finger).
+            each link's origin (a push finger). Links whose spheres are chains of equal spheres
+            along a segment (the lift hand's) are scored as those capsules (see
+            :meth:`_capsule_term`); other sphere sets sphere by sphere.
     """
 
     def __init__(
@@ -428,13 +476,15 @@ class KinematicOptimizer:
         self.checker = checker
         self.config = config
         self.links = links
+        self._capsules = None if links is None else _capsule_chains(links)
         self._rng = _rng(rng)
 
         points = np.array(checker.surface.points, dtype=np.float64)  # (K, 3) body frame
         self._points = points
         self._sq_points = np.einsum("ki,ki->k", points, points)  # (K,)
         radius = checker.finger_radius if links is None else links.radii
-        self._radius = np.asarray(radius, dtype=np.float64)  # () or (N,): one per sphere
+        # () or (N,): one per sphere, reduced by the allowance (see KinematicConfig.allowance)
+        self._radius = np.maximum(np.asarray(radius, dtype=np.float64) - config.allowance, 0.0)
         self._table = float(checker.table_height)
         self._ground_radius = float(checker.ground_radius)
         # Clearance above the ground sphere of a point at height h above the table plane and
@@ -519,7 +569,8 @@ class KinematicOptimizer:
         coef_f[:, :3] = -centres
         coef_f[:, 3] = np.einsum("ni,ni->n", centres, centres)
         coef_f[:, 4] = 1.0
-        finger_sq = coef_f @ self._feat_f  # (N, K) |p - c|^2
+        finger_sq = _matmul(coef_f, self._feat_f, np.empty((len(centres), self._feat_f.shape[1])))
+        # (N, K) |p - c|^2, on this thread (see _matmul)
         up = rot[2]  # world z in the body frame
         coef_g = np.concatenate(
             [up, [pose[6] - self._table, 1.0], up[self._pair_i] * up[self._pair_j]]
@@ -599,6 +650,65 @@ class KinematicOptimizer:
         to_table = min(float(np.abs(up) @ t_max), float(np.abs(up).max()) * l1_bound)
         return to_finger + rotation, to_table + rotation
 
+    def _capsule_term(self, pose, fingers, rot, capsules: _Capsules, near: np.ndarray | None):
+        """First term of eq. (9) over ``c1`` for links scored as capsules: ``(P, 3, 3)``
+        rotations and ``(P, 3)`` translations of corrections -> ``(P,)``.
+
+        A link's spheres (chains of 20 along each 8 cm finger) are its capsule: each (link,
+        point) pair counts once, with the point's depth in the capsule (its distance to the
+        segment), instead of once for every sphere around it, 10x fewer pairs. With ``near``
+        ``(M, K)`` (the points some correction in the search box brings near a sphere) only the
+        pairs of a link and the points near any of its spheres are scored (the spheres cover
+        the capsule to the 0.25 mm dent, inside the preselection's margin); None: all pairs.
+        For ``q = R_T p + t`` and a segment from ``a`` along the unit ``e`` (in ``O_t``), both
+        ``|q - a|^2 - r^2`` and ``(q - a).e`` are linear in the features ``[2 p, 1, |p|^2]``.
+        """
+        centres = (fingers - pose[4:]) @ rot  # (M, 3) sphere centres in O_t
+        start, end = centres[capsules.first], centres[capsules.last]  # (L, 3)
+        axis = end - start
+        length = np.linalg.norm(axis, axis=1)  # (L,)
+        unit = axis / length[:, None]
+        radius = np.maximum(capsules.radius - self.config.allowance, 0.0)  # (L,)
+        if near is None:
+            pair_link, pair_point = (a.ravel() for a in np.indices((len(start), len(self._points))))
+        else:
+            pair_link, pair_point = np.nonzero(np.logical_or.reduceat(near, capsules.starts, 0))
+        features = np.ascontiguousarray(self._feat_f[:, pair_point].T)  # (Q, 5)
+        bounds = np.searchsorted(pair_link, np.arange(len(start) + 1))
+        groups = [(i, bounds[i], bounds[i + 1]) for i in range(len(start))
+                  if bounds[i + 1] > bounds[i]]  # fmt: skip
+        pair_length = length[pair_link][:, None]  # (Q, 1)
+        pair_radius = radius[pair_link]  # (Q,)
+
+        def term(rot_t: np.ndarray, trans: np.ndarray) -> np.ndarray:
+            n = len(trans)
+            if not groups:
+                return np.zeros(n)
+            u = trans[:, None, :] - start[None]  # (P, L, 3)
+            coef_d = np.empty((n, len(start), 5))  # |q - a|^2 - r^2
+            coef_d[..., :3] = np.einsum("pji,pnj->pni", rot_t, u)
+            coef_d[..., 3] = np.einsum("pni,pni->pn", u, u) - radius**2
+            coef_d[..., 4] = 1.0
+            coef_s = np.zeros((n, len(start), 5))  # (q - a).e
+            coef_s[..., :3] = 0.5 * np.einsum("pji,nj->pni", rot_t, unit)
+            coef_s[..., 3] = np.einsum("pni,ni->pn", u, unit)
+            gap = np.empty((len(features), n))  # (Q, P)
+            along = np.empty((len(features), n))
+            for i, a, b in groups:
+                _matmul(features[a:b], coef_d[:, i].T, gap[a:b])
+                _matmul(features[a:b], coef_s[:, i].T, along[a:b])
+            foot = np.clip(along, 0.0, pair_length)  # nearest point of the segment
+            gap -= foot * (2.0 * along - foot)  # squared distance to the segment - r^2
+            hits = np.flatnonzero(gap < 0.0)
+            if not hits.size:
+                return np.zeros(n)
+            q, row = np.divmod(hits, n)
+            r_hit = pair_radius[q]
+            dist = np.sqrt(np.maximum(gap.reshape(-1)[hits] + r_hit * r_hit, 0.0))
+            return np.bincount(row, self._finger_values(dist, r_hit), minlength=n)
+
+        return term
+
     def _objective(
         self,
         pose,
@@ -631,9 +741,25 @@ class KinematicOptimizer:
         radius = np.broadcast_to(self._radius, (n_fingers,))  # (N,)
         rot = scene.rot
         up = rot[2].copy()  # (3,) world z axis in O_t
+        # Several spheres (K links): score only the (sphere, point) pairs that can meet in the
+        # box instead of every sphere against every point near any sphere (a link's spheres
+        # meet a few of the object's points each): the same values, 10-30x fewer products.
+        capsules = self._capsules if self.links is not None and (
+            n_fingers == self.links.n_spheres) else None  # fmt: skip
+        sparse = n_fingers > 1 and box is not None and capsules is None
+        pair_sphere = pair_point = None
         if box is not None:
             reach_f, reach_g = self._reach(box[0], box[1], up, box[2])
             reach_sq = (radius[:, None] + reach_f[None, :]) ** 2  # (N, K)
+        if capsules is not None:
+            near = None if box is None else scene.finger_sq < reach_sq  # (M, K)
+            capsule_term = self._capsule_term(pose, fingers, rot, capsules, near)
+            n_fingers = 0  # the capsules replace the spheres below
+        else:
+            capsule_term = None
+        if box is not None:
+            if sparse:
+                pair_sphere, pair_point = np.nonzero(scene.finger_sq < reach_sq)  # (Q,) each
             idx_f = np.flatnonzero(np.any(scene.finger_sq < reach_sq, axis=0))
             idx_g = np.flatnonzero(scene.ground_clear < reach_g)
             feat_f = self._feat_f[:, idx_f]  # (5, Kf): [2p, 1, |p|^2]
@@ -641,6 +767,12 @@ class KinematicOptimizer:
         else:
             feat_f, feat_g = self._feat_f, self._feat_g
         k_f, k_g = feat_f.shape[1], feat_g.shape[1]
+        if sparse:  # pairs come sorted by sphere: one (P, 5) x (5, Q_n) product per sphere
+            pair_feat = np.ascontiguousarray(self._feat_f[:, pair_point].T)  # (Q, 5)
+            bounds = np.searchsorted(pair_sphere, np.arange(n_fingers + 1))
+            groups = [(i, bounds[i], bounds[i + 1]) for i in range(n_fingers)
+                      if bounds[i + 1] > bounds[i]]  # fmt: skip
+            k_f = len(pair_point)
         if k_f == 0:
             n_fingers = 0
         radius = radius[:n_fingers]
@@ -659,21 +791,37 @@ class KinematicOptimizer:
                 coef_f[:, 4] = 1.0  # times |p|^2
                 coef_g = np.empty((n, 11))
                 coef_g[:, 4] = 1.0  # times |p|^2 / 2R
+                dense_k = 0 if sparse else k_f  # the sparse path needs no (P N, Kf) buffers
                 buffers[n] = (
                     coef_f,
-                    np.empty((n * n_fingers, k_f)),
-                    np.empty((n * n_fingers, k_f), dtype=bool),
+                    np.empty((n * n_fingers, dense_k)) if not sparse else np.empty((k_f, n)),
+                    np.empty((n * n_fingers, dense_k), dtype=bool),
                     coef_g,
                     np.empty((n, k_g)),
                     np.empty((n, k_g)),
                 )
             coef_f, gap_f, inside_f, coef_g, clear, scratch = buffers[n]
+            gap_pairs = gap_f  # (Q, P) on the sparse path
             rot_t = _rotation_matrices(x[:, :4])  # (P, 3, 3) of the corrections
             trans = x[:, 4:]  # (P, 3) in O_t
             height = base_height + trans @ up  # (P,) height of O'_t above the table
-            pen = np.zeros(n)
+            pen = np.zeros(n) if capsule_term is None else capsule_term(rot_t, trans)
 
-            if n_fingers:
+            if n_fingers and sparse:
+                u = trans[:, None, :] - centres[None]  # (P, N, 3)
+                coef = coef_f.reshape(n, n_fingers, 5)
+                coef[:, :, :3] = np.einsum("pji,pnj->pni", rot_t, u)  # R_T^T u
+                coef[:, :, 3] = np.einsum("pni,pni->pn", u, u) - radius_sq
+                gap = gap_pairs  # d^2 - r^2 of each pair, (Q, P): a sphere's pairs are rows
+                for i, a, b in groups:
+                    _matmul(pair_feat[a:b], coef[:, i].T, gap[a:b])
+                hits = np.flatnonzero(gap < 0.0)
+                if hits.size:
+                    q, row = np.divmod(hits, n)  # pair, particle
+                    r_hit = radius[pair_sphere[q]]
+                    dist = np.sqrt(np.maximum(gap.reshape(-1)[hits] + r_hit * r_hit, 0.0))
+                    pen += np.bincount(row, self._finger_values(dist, r_hit), minlength=n)
+            elif n_fingers:
                 u = trans[:, None, :] - centres[None]  # (P, N, 3)
                 coef = coef_f.reshape(n, n_fingers, 5)
                 coef[:, :, :3] = np.einsum("pji,pnj->pni", rot_t, u)  # R_T^T u
@@ -914,7 +1062,14 @@ class KinematicOptimizer:
         warm = None if warm_start is None else self._pose(warm_start, "warm_start")
         scene = self._scene(pose, fingers)
         radius = np.broadcast_to(self._radius, (fingers.shape[0],))
-        cost_before = self._scene_penetration(scene, radius)  # + eq. (9) terms 3-4 at T_N:
+        if self._capsules is not None and fingers.shape[0] == self.links.n_spheres:
+            term = self._capsule_term(pose, fingers, scene.rot, self._capsules, None)
+            finger = float(term(np.eye(3)[None], np.zeros((1, 3)))[0])
+            ground = float(self._ground_values(scene.ground_clear[scene.ground_clear < 0.0]).sum())
+            cost_before = self.config.c_penetration * (finger + ground)
+        else:
+            cost_before = self._scene_penetration(scene, radius)
+        # + eq. (9) terms 3-4 at T_N:
         if self.config.height_term:
             cost_before += self.config.c_height * (pose[6] - self._table)
         if pred is not None:
@@ -941,7 +1096,9 @@ class KinematicOptimizer:
             candidates.append(geometry.canonical(warm)[None])
         candidates = np.clip(np.concatenate(candidates), self.lower, self.upper)
         _normalise_quaternions(candidates)
-        values = self._objective(pose, fingers, scene, pred)(candidates)  # all points
+        # all points, or for K links the pairs that can meet within the box (exact there)
+        full = (self.lower, self.upper, math.inf) if fingers.shape[0] > 1 else None
+        values = self._objective(pose, fingers, scene, pred, full)(candidates)
         lower, upper, l1_bound = self._trust_box(pose, scene, pred, float(values.min()))
         objective = self._objective(pose, fingers, scene, pred, (lower, upper, l1_bound))
         seeds = np.clip(self._swarm_seeds(candidates), lower, upper)

@@ -54,6 +54,7 @@ from kopt_gym.envs.lift.contact import LinkPenetrationProbe
 from kopt_gym.envs.lift.objects import LIFT_OBJECTS
 from kopt_gym.envs.lift.scene import TABLE_HEIGHT
 from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.scanner import densify_surface
 from predictors.base import MotionPredictor
 from predictors.kde import KDEConfig, KDEPredictor
 from predictors.kinematic import KinematicConfig, KinematicOptimizer
@@ -114,11 +115,19 @@ class LiftBenchConfig:
     # the carried output, its residual scale chosen per split on held-out training lifts
     kde: KDEConfig = KDEConfig(collision_output="carried", residual_scales=(0.0, 0.5, 1.0))
     contact_margin: float = 0.003  # m, checker: a link sphere this near the cloud touches it
-    # m: a squeezing hand sinks ~1 mm into the object (soft contacts) and the scan's depth noise
-    # is ~1.2 mm, so a held object "penetrates" the links on its cloud by up to ~2-3 mm in every
-    # frame; the optimiser leaves poses penetrating less than this unchanged (the goal's 2 mm)
-    # instead of pushing a squeezed object out of the grasp frame after frame.
-    optimizer_tolerance: float = 0.002
+    # The object model of the checker and the optimiser: the scan densified and denoised on
+    # its local planes (kopt_gym.scanner.densify_surface, splats per side; 1: the scan's points
+    # as captured), its voxel size the scan's (MultiContactLift-v0's scan_voxel default).
+    # Between the 5 mm voxels' points a 9 mm link sinks up to ~1.5 mm unseen (3 mm at worst),
+    # and the points carry the depth noise (1.2 mm).
+    surface_subdivisions: int = 3
+    surface_spacing: float = 0.005
+    # m: a squeezing hand sinks ~1 mm into the object it holds (MuJoCo's soft contacts: the true
+    # poses of the recorded lifts reach 0.89-1.05 mm); the optimiser keeps that much and removes
+    # only what lies deeper (KinematicConfig.allowance), instead of pushing a squeezed object out
+    # of the grasp.
+    optimizer_allowance: float = 0.001
+    optimizer_tolerance: float = 0.0  # m, beyond the allowance
 
     def __post_init__(self) -> None:
         unknown = set(self.conditions) - set(CONDITIONS)
@@ -133,6 +142,20 @@ class LiftBenchConfig:
             )
         if not (isinstance(self.episodes, int) and self.episodes >= 3):
             raise InvalidArgumentError("episodes must be an int >= 3 (train on all but one)")
+        if not (isinstance(self.surface_subdivisions, int) and self.surface_subdivisions >= 1
+                and self.surface_subdivisions % 2 == 1):  # fmt: skip
+            raise InvalidArgumentError(
+                f"surface_subdivisions must be an odd int >= 1 (1: the scan as captured), got "
+                f"{self.surface_subdivisions!r}"
+            )
+        for name in ("optimizer_allowance", "optimizer_tolerance", "surface_spacing"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
+                raise InvalidArgumentError(
+                    f"{name} must be a finite number >= 0 (m), got {value!r}"
+                )
+        if not self.surface_spacing > 0:
+            raise InvalidArgumentError("surface_spacing must be > 0 m (the scans' voxel size)")
         if self.splits is not None and not all(0 <= s < self.episodes for s in self.splits):
             raise InvalidArgumentError(f"splits must be indices in [0, {self.episodes})")
 
@@ -474,16 +497,26 @@ def plot_error_curves(results: dict[str, dict[str, Any]], path) -> Any:
     return save_figure(fig, path)
 
 
+def surface_points(episode: LiftEpisode, config: LiftBenchConfig) -> np.ndarray:
+    """The object model ``(M, 3)`` (object frame, m) built from a lift's pre-grasp scan: the
+    scanned points densified on their local planes (``config.surface_subdivisions``)."""
+    points = episode.scan.points
+    if config.surface_subdivisions == 1:
+        return points
+    return densify_surface(points, config.surface_spacing, config.surface_subdivisions)
+
+
 def _checker_and_links(test: LiftEpisode, config: LiftBenchConfig):
     """The collision checker on the test lift's scanned cloud (the object model acquired before
     that grasp) and the hand's link spheres."""
-    checker = CollisionChecker(test.scan.points, hand.FINGER_RADIUS, TABLE_HEIGHT,
+    checker = CollisionChecker(surface_points(test, config), hand.FINGER_RADIUS, TABLE_HEIGHT,
                                contact_margin=config.contact_margin)  # fmt: skip
     return checker, LinkSpheres(test.link_spheres)
 
 
 def _optimizer(checker, links, config: LiftBenchConfig, height_term: bool):
-    kinematic = KinematicConfig(height_term=height_term, tolerance=config.optimizer_tolerance)
+    kinematic = KinematicConfig(height_term=height_term, tolerance=config.optimizer_tolerance,
+                                allowance=config.optimizer_allowance)  # fmt: skip
     return KinematicOptimizer(checker, kinematic, rng=config.seed, links=links)
 
 

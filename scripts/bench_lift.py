@@ -61,6 +61,9 @@ def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
         kwargs["objects"] = tuple(args.objects)
     if args.conditions:
         kwargs["conditions"] = tuple(args.conditions)
+    for name in ("surface_subdivisions", "optimizer_allowance", "optimizer_tolerance"):
+        if getattr(args, name) is not None:
+            kwargs[name] = getattr(args, name)
     # The KDE's own bandwidth selection (held-out rollouts of training lifts) is opt-in: it
     # multiplies the fitting cost, and the default run must fit 15 min on 2 cores.
     if not args.select_bandwidths:
@@ -157,6 +160,20 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--objects", nargs="+", default=None)
     parser.add_argument("--conditions", nargs="+", default=None, choices=CONDITIONS)
     parser.add_argument("--fresh", action="store_true", help="ignore saved per-object results")
+    parser.add_argument(
+        "--surface-subdivisions", type=int, default=None,
+        help="the object model: splats per side laid on the scan's local planes (odd; default "
+             "3; 1: the scanned points as captured, as before Dec 17)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--optimizer-allowance", type=float, default=None,
+        help="m of link penetration the optimiser keeps (a squeezing hand's sink; default 0.001)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--optimizer-tolerance", type=float, default=None,
+        help="m beyond the allowance below which a pose is left as is (default 0; before Dec "
+             "17: allowance 0, tolerance 0.002, subdivisions 1)",
+    )  # fmt: skip
     parser.add_argument(
         "--select-bandwidths", action="store_true",
         help="let the KDE choose its bandwidths by held-out rollouts (slower; default: fixed)",

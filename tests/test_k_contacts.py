@@ -75,6 +75,10 @@ def synthetic_pushes(object_name="polyflap", n=6, frames=90, seed=0) -> list[Tra
 
 # Predicted poses at frames 10, 40, 60, 89 of push 5 (fitted on pushes 0-4), and the sum of the
 # whole rollout, from main cbbf42c (before the K-link interface).
+# OpenBLAS picks its kernels by CPU (DYNAMIC_ARCH), so the same code rounds differently in the
+# last bits on another machine (measured: 6e-9 relative on an AMD EPYC against the machine
+# that recorded these): the numbers are compared to 1e-6, which any change of behaviour exceeds.
+REL = 1e-6
 REFERENCE = {
     "ours": [
         [
@@ -145,9 +149,9 @@ def test_push_predictions_equal_main_for_both_finger_layouts(name, config, pushe
     flat = predictor.rollout(test.tracked_object_pose[:2], test.finger_pose)
     links = predictor.rollout(test.tracked_object_pose[:2], test.link_poses)
     np.testing.assert_array_equal(flat, links)
-    assert flat.sum() == pytest.approx(REFERENCE[f"{name}_sum"], rel=1e-12, abs=1e-12)
+    assert flat.sum() == pytest.approx(REFERENCE[f"{name}_sum"], rel=REL, abs=1e-9)
     if name == "ours":
-        np.testing.assert_allclose(flat[[10, 40, 60, 89]], REFERENCE["ours"], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(flat[[10, 40, 60, 89]], REFERENCE["ours"], rtol=0, atol=1e-8)
 
 
 def test_push_optimiser_and_cleaning_equal_main(pushes):
@@ -156,11 +160,11 @@ def test_push_optimiser_and_cleaning_equal_main(pushes):
     test = pushes[5]
     with_opt = predictor.with_optimizer(optimizer)
     rolled = with_opt.rollout(test.tracked_object_pose[:2], test.link_poses)
-    assert rolled.sum() == pytest.approx(REFERENCE["ours_opt_sum"], rel=1e-12, abs=1e-12)
+    assert rolled.sum() == pytest.approx(REFERENCE["ours_opt_sum"], rel=REL, abs=1e-9)
     assert len(with_opt.corrections) == REFERENCE["ours_opt_corrections"]
     # the same optimiser (its swarm's generator has moved on) through the link interface
     cleaned = optimizer.clean_track_links(test.tracked_object_pose, test.link_poses)
-    assert cleaned.sum() == pytest.approx(REFERENCE["clean_sum"], rel=1e-12, abs=1e-12)
+    assert cleaned.sum() == pytest.approx(REFERENCE["clean_sum"], rel=REL, abs=1e-9)
 
 
 def test_reference_predictors_take_either_layout(pushes):
@@ -568,3 +572,102 @@ def test_the_optimiser_without_the_height_term_does_not_pull_a_held_object_down(
     assert abs(moved[False][2]) < 1e-6 and moved[False][1] < -0.0004
     # with it: the box is lowered out of the thumb, and slides back less
     assert moved[True][2] < -0.0002 and moved[True][1] > moved[False][1] + 0.0001
+
+
+def test_an_allowance_keeps_a_squeezed_object_in_the_grasp_and_removes_only_the_excess(
+    box_checker,
+):
+    """A squeezing hand sinks into what it holds: the three links press 1 mm into both faces of
+    the held box (``gap = -1 mm``). Without an allowance the optimiser must push the box out of
+    the pinch (it cannot leave both faces); with a 1 mm allowance the pose is left as is, and a
+    pose tracked 1.5 mm towards the thumb is moved back by the excess only."""
+    spheres = LinkSpheres(SPHERES)
+    links = grasp(HELD, gap=-0.001)
+    assert box_checker.check_links(HELD, links, spheres).max_finger_depth > 0.0009
+    config = KinematicConfig(height_term=False, allowance=0.001)
+    optimizer = KinematicOptimizer(box_checker, config, rng=0, links=spheres)
+    held = optimizer.correct_links(HELD, links)
+    assert not held.optimized and held.depth_before < 1e-4
+    np.testing.assert_array_equal(held.pose, HELD)
+    pushed = KinematicOptimizer(box_checker, KinematicConfig(height_term=False), rng=0,
+                                links=spheres).correct_links(HELD, links)  # fmt: skip
+    assert pushed.optimized and pushed.depth_before > 0.0009
+    pose = HELD.copy()
+    pose[5] += 0.0015  # into the thumb on +y: 2.5 mm deep there
+    result = optimizer.correct_links(pose, links)
+    assert result.optimized and result.depth_after < 1e-5  # nothing beyond the allowance
+    depth = box_checker.check_links(result.pose, links, spheres).max_finger_depth
+    assert 0.0008 < depth < 0.0011  # the allowance is kept, not pushed to zero
+    assert -0.0017 < result.pose[5] - pose[5] < -0.0013  # moved back by the excess, ~1.5 mm
+
+
+def test_the_k_link_cost_on_sphere_point_pairs_equals_the_full_cost(box_checker):
+    """With several spheres the optimiser scores only the (sphere, point) pairs that can meet
+    within its box; anywhere in the box that is eq. (9) on every point."""
+    spheres = LinkSpheres(SPHERES)
+    links = grasp(HELD, gap=-0.002)
+    links[2] = along_the_face(HELD)
+    optimizer = KinematicOptimizer(box_checker, KinematicConfig(height_term=False), rng=0,
+                                   links=spheres)  # fmt: skip
+    rng = np.random.default_rng(1)
+    corrections = rng.uniform(optimizer.lower, optimizer.upper, (64, 7))
+    centres = spheres.centres(links)
+    pred = np.array([1.0, 0.0, 0.0, 0.01, 0.0, 0.002, 0.0])
+    pairs = optimizer.cost(HELD, centres, corrections, pred, preselect=True)
+    full = optimizer.cost(HELD, centres, corrections, pred, preselect=False)
+    assert np.any(full > 1.0)  # some corrections penetrate
+    np.testing.assert_allclose(pairs, full, rtol=1e-12, atol=1e-9)
+
+
+# Links as the lift hand's: 20 equal spheres (r = 9 mm) in a chain along 8 cm, i.e. capsules.
+CHAIN = np.array([[[0.0, 0.0, z, 0.009] for z in np.linspace(0.0, 0.08, 20)]] * 3)
+
+
+def _capsule_depths(points_world, links):
+    """Depth (m, > 0 inside) of each point in each link's capsule, ``(K, P)``, exactly."""
+    start = links[:, 4:]
+    rot = Rotation.from_quat(links[:, :4], scalar_first=True).as_matrix()
+    axis = rot[:, :, 2] * 0.08  # (K, 3) the chain runs along each link's z axis
+    rel = points_world[None] - start[:, None]  # (K, P, 3)
+    foot = np.clip(np.einsum("kpi,ki->kp", rel, axis) / 0.0064, 0.0, 1.0)
+    dist = np.linalg.norm(rel - foot[..., None] * axis[:, None], axis=2)
+    return 0.009 - dist
+
+
+def test_chains_of_spheres_are_scored_as_their_capsules(box_checker):
+    """Links whose spheres form a chain are scored as the capsule they approximate: eq. (9)
+    with each point's depth in each capsule (distance to the segment), the same with the
+    search-box preselection as over every point, and the optimiser frees a penetrating pose."""
+    spheres = LinkSpheres(CHAIN)
+    links = grasp(HELD, gap=0.009 - R_TIP - 0.002)  # the 9 mm capsules 2 mm into both faces
+    optimizer = KinematicOptimizer(box_checker, KinematicConfig(height_term=False), rng=0,
+                                   links=spheres)  # fmt: skip
+    assert optimizer._capsules is not None  # noqa: SLF001 - the chain was recognised
+    rng = np.random.default_rng(2)
+    corrections = rng.uniform(optimizer.lower, optimizer.upper, (32, 7))
+    corrections[0] = [1.0, 0, 0, 0, 0, 0, 0]
+    corrections[:, :4] /= np.linalg.norm(corrections[:, :4], axis=1, keepdims=True)
+    centres = spheres.centres(links)
+    pairs = optimizer.cost(HELD, centres, corrections, preselect=True)
+    full = optimizer.cost(HELD, centres, corrections, preselect=False)
+    np.testing.assert_allclose(pairs, full, rtol=1e-12, atol=1e-9)
+    cfg = optimizer.config
+    points = box_checker.surface.points
+    expected = []
+    for x in corrections:  # O' = O T: body points p -> R_O (R_T p + t) + o
+        rot_t = Rotation.from_quat(x[:4], scalar_first=True).as_matrix()
+        world = (points @ rot_t.T + x[4:]) + HELD[4:]  # HELD has the identity rotation
+        depth = _capsule_depths(world, links)
+        stay = np.log1p(np.abs(x - [1.0, 0, 0, 0, 0, 0, 0])) @ ([cfg.c_quaternion] * 4
+                                                               + [cfg.c_position] * 3)  # fmt: skip
+        expected.append(cfg.c_penetration * depth[depth > 0].sum() / cfg.depth_scale + stay)
+    np.testing.assert_allclose(full, expected, rtol=1e-9)
+    assert full[0] > 100.0  # the identity penetrates
+    # the links at the faces, the pose tracked 1.5 mm into the thumb: freed of every capsule
+    links = grasp(HELD, gap=0.009 - R_TIP)
+    pose = HELD.copy()
+    pose[5] += 0.0015
+    assert _capsule_depths(points + pose[4:], links).max() > 0.0014
+    result = optimizer.correct_links(pose, links)
+    world = points @ Rotation.from_quat(result.pose[:4], scalar_first=True).as_matrix().T
+    assert result.optimized and _capsule_depths(world + result.pose[4:], links).max() < 1e-4

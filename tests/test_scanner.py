@@ -14,6 +14,7 @@ from kopt_gym.scanner import (
     DepthCamera,
     DepthNoise,
     DepthScanner,
+    densify_surface,
     look_at,
     orbit_viewpoints,
     voxel_downsample,
@@ -129,6 +130,40 @@ def test_voxel_downsample_keeps_one_measured_point_per_voxel():
     assert len(np.unique(cells, axis=0)) == len(keep) == 125
     with pytest.raises(InvalidArgumentError, match="voxel"):
         voxel_downsample(points, 0.0)
+
+
+def test_densify_surface_fills_and_denoises_a_face_without_growing_past_its_edges():
+    """A 6 x 4 cm face sampled every 5 mm with 1 mm tangential jitter and 0.6 mm normal noise
+    (the lift scans' points lie 0.6 mm (std) off the true box after the voxel selection): the
+    densified model is 4x denser, 2x closer to the true plane, stays inside the scanned extent,
+    and a 9 mm link sinks less than a third as deep unseen between its points."""
+    rng = np.random.default_rng(0)
+    grid = np.stack(np.meshgrid(np.arange(0, 0.0601, 0.005), np.arange(0, 0.0401, 0.005)), -1)
+    grid = grid.reshape(-1, 2) + rng.uniform(-0.001, 0.001, (grid.size // 2, 2))
+    points = np.c_[grid, rng.normal(0.0, 0.0006, len(grid))]
+    dense = densify_surface(points, 0.005)
+    assert len(dense) > 4 * len(points)
+    assert np.median(np.abs(dense[:, 2])) < 0.5 * np.median(np.abs(points[:, 2]))
+    # (projecting along a fitted normal moves a point sideways by a fraction of the noise)
+    assert np.all(dense.min(axis=0)[:2] >= points.min(axis=0)[:2] - 0.0002)
+    assert np.all(dense.max(axis=0)[:2] <= points.max(axis=0)[:2] + 0.0002)
+    probe = np.stack(np.meshgrid(np.linspace(0.005, 0.055, 60), np.linspace(0.005, 0.035, 40)), -1)
+    probe = np.c_[probe.reshape(-1, 2), np.zeros(probe.size // 2)]
+
+    def sink(cloud, radius=0.0045):  # deepest a sphere resting on the points sinks unseen, m
+        hole = np.linalg.norm(probe[:, None, :2] - cloud[None, :, :2], axis=2).min(axis=1).max()
+        return radius - np.sqrt(radius**2 - hole**2)
+
+    assert sink(points) > 0.0015 and sink(dense) < sink(points) / 3
+    # one scanned point is kept as measured; a cloud of fewer points than neighbours is refused
+    np.testing.assert_array_equal(densify_surface(points, 0.005, subdivisions=1).shape,
+                                  points.shape)  # fmt: skip
+    with pytest.raises(InvalidArgumentError, match="odd"):
+        densify_surface(points, 0.005, subdivisions=2)
+    with pytest.raises(InvalidArgumentError, match="at least 12 points"):
+        densify_surface(points[:5], 0.005)
+    with pytest.raises(InvalidArgumentError, match="spacing"):
+        densify_surface(points, 0.0)
 
 
 def test_bad_arguments_are_rejected(scene):
