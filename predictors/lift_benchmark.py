@@ -4,7 +4,10 @@ Per object, 12 lifts of the scripted reference-following policy (each its own ra
 reference, the object's physics hidden and fixed per seed, :mod:`kopt_gym.envs.lift.collect`).
 For each of the 12 splits, every condition is fitted on 11 lifts and predicts the 12th open loop
 over its 15 s from the tracked frames 0-1 and the recorded finger-link poses ``(T, K, 7)``; the
-object model every condition sees is the test lift's own pre-grasp scan (never the true shape).
+object model every condition sees is the test lift's own pre-grasp scan (never the true shape),
+densified on its local planes (:func:`kopt_gym.scanner.densify_surface`: between the 5 mm voxels'
+points a 9 mm link would sink up to ~1.5 mm unseen); the optimiser keeps 1 mm of link
+penetration, the sink of the squeezing hand (``KinematicConfig.allowance``).
 
 Conditions:
 
