@@ -656,7 +656,8 @@ class KinematicOptimizer:
 
         A link's spheres (chains of 20 along each 8 cm finger) are its capsule: each (link,
         point) pair counts once, with the point's depth in the capsule (its distance to the
-        segment), instead of once for every sphere around it, 10x fewer pairs. With ``near``
+        segment), instead of once for every sphere around it (a point near a link is near
+        several of its 20 spheres), so there are fewer pairs to score. With ``near``
         ``(M, K)`` (the points some correction in the search box brings near a sphere) only the
         pairs of a link and the points near any of its spheres are scored (the spheres cover
         the capsule to the 0.25 mm dent, inside the preselection's margin); None: all pairs.
@@ -767,7 +768,7 @@ class KinematicOptimizer:
         else:
             feat_f, feat_g = self._feat_f, self._feat_g
         k_f, k_g = feat_f.shape[1], feat_g.shape[1]
-        if sparse:  # pairs come sorted by sphere: one (P, 5) x (5, Q_n) product per sphere
+        if sparse:  # pairs come sorted by sphere: one (Q_n, 5) x (5, P) product per sphere
             pair_feat = np.ascontiguousarray(self._feat_f[:, pair_point].T)  # (Q, 5)
             bounds = np.searchsorted(pair_sphere, np.arange(n_fingers + 1))
             groups = [(i, bounds[i], bounds[i + 1]) for i in range(n_fingers)
