@@ -761,7 +761,9 @@ class KinematicOptimizer:
         if box is not None:
             if sparse:
                 pair_sphere, pair_point = np.nonzero(scene.finger_sq < reach_sq)  # (Q,) each
-            idx_f = np.flatnonzero(np.any(scene.finger_sq < reach_sq, axis=0))
+            # (the capsules have their own pairs: no sphere points to select)
+            idx_f = (np.flatnonzero(np.any(scene.finger_sq < reach_sq, axis=0))
+                     if capsule_term is None else np.zeros(0, dtype=int))  # fmt: skip
             idx_g = np.flatnonzero(scene.ground_clear < reach_g)
             feat_f = self._feat_f[:, idx_f]  # (5, Kf): [2p, 1, |p|^2]
             feat_g = self._feat_g[:, idx_g]  # (11, Kg): [p, 1, |p|^2, p_i p_j]
