@@ -673,7 +673,8 @@ class LinkSpheres:
         pos = poses[..., self.link_of_sphere, 4:]  # (..., M, 3)
         if self._at_origin:  # spheres at the link origins: no rotation needed (and exact)
             return pos
-        rot = geometry.quat_to_matrix(poses[..., self.link_of_sphere, :4])  # (..., M, 3, 3)
+        # (..., M, 3, 3): one matrix per link (K of them), gathered per sphere
+        rot = geometry.quat_to_matrix(poses[..., :4])[..., self.link_of_sphere, :, :]
         return pos + np.einsum("...ij,...j->...i", rot, self.offsets)
 
     def per_link(self, values: np.ndarray) -> np.ndarray:

@@ -393,9 +393,17 @@ class _Scene(NamedTuple):
     """One pose checked against all its points: what a call starts from."""
 
     rot: np.ndarray  # (3, 3) body -> world rotation of the pose
-    finger_sq: np.ndarray  # (N, K) squared point-to-finger-centre distances, m^2
+    finger_sq: np.ndarray  # (N, C) squared distances of the C points in columns to the centres, m^2
     ground_clear: np.ndarray  # (K,) distance outside the ground sphere (< 0: inside), m
     max_depth: float  # deepest penetration into any sphere, m
+    # (C,) the points of finger_sq's columns (indices into the K points), or None: all K. For
+    # capsule links only the points some correction in the full box can bring into a link (the
+    # others are farther from every sphere centre than any selection below looks).
+    columns: np.ndarray | None = None
+
+    def points(self, local: np.ndarray) -> np.ndarray:
+        """Indices into the K points of ``local`` column indices of ``finger_sq``."""
+        return local if self.columns is None else self.columns[local]
 
 
 # --------------------------------------------------------------------------------------------
@@ -523,6 +531,8 @@ class KinematicOptimizer:
         # candidate corrections; spread in quaternion units moves points 5 cm out as far.
         self._spread = np.array([0.0] + [cfg.seed_spread / 0.1] * 3 + [cfg.seed_spread] * 3)
         self._n_seeded = cfg.pso.n_particles - cfg.pso.n_particles // 4
+        # (K,) how far each point can get towards a finger within the whole box (see _scene)
+        self._full_reach = self._reach(self.lower, self.upper, np.zeros(3), math.inf)[0]
 
     # ----------------------------------------------------------------------------- inputs
 
@@ -565,22 +575,51 @@ class KinematicOptimizer:
         the per-point features (see :meth:`_objective`, here for the identity correction)."""
         rot = _rotation_matrices(pose[None, :4])[0]
         centres = (fingers - pose[4:]) @ rot  # (N, 3) finger centres in the body frame
-        coef_f = np.empty((len(centres), 5))
-        coef_f[:, :3] = -centres
-        coef_f[:, 3] = np.einsum("ni,ni->n", centres, centres)
-        coef_f[:, 4] = 1.0
-        finger_sq = _matmul(coef_f, self._feat_f, np.empty((len(centres), self._feat_f.shape[1])))
-        # (N, K) |p - c|^2, on this thread (see _matmul)
         up = rot[2]  # world z in the body frame
         coef_g = np.concatenate(
             [up, [pose[6] - self._table, 1.0], up[self._pair_i] * up[self._pair_j]]
         )
         ground_clear = coef_g @ self._feat_g  # (K,)
+        columns, feat_f = None, self._feat_f
+        if self._capsules is not None and len(centres) == self.links.n_spheres:
+            columns = self._capsule_columns(centres, ground_clear)
+            feat_f = self._feat_f[:, columns]
+        coef_f = np.empty((len(centres), 5))
+        coef_f[:, :3] = -centres
+        coef_f[:, 3] = np.einsum("ni,ni->n", centres, centres)
+        coef_f[:, 4] = 1.0
+        finger_sq = _matmul(coef_f, feat_f, np.empty((len(centres), feat_f.shape[1])))
+        # (N, C) |p - c|^2, on this thread (see _matmul)
         closest = np.sqrt(np.maximum(finger_sq.min(axis=1, initial=np.inf), 0.0))  # (N,)
         depth = max(
             float(np.max(self._radius - closest, initial=0.0)), -float(ground_clear.min()), 0.0
         )
-        return _Scene(rot, finger_sq, ground_clear, depth)
+        return _Scene(rot, finger_sq, ground_clear, depth, columns)
+
+    def _capsule_columns(self, centres: np.ndarray, ground_clear: np.ndarray) -> np.ndarray:
+        """The points ``(C,)`` any sphere selection of a call can look at, for capsule links
+        with sphere centres ``centres`` ``(M, 3)`` (body frame): those within ``r + reach`` of
+        a link's segment, ``reach`` the full box's (:meth:`_reach`, the largest of any box) or
+        the candidates' lift (:meth:`_candidates`), whichever is larger. A sphere centre lies on
+        its segment, so every other point is farther from every centre than that, and no
+        selection (``finger_sq < (r + reach)^2``) or depth can include it: the values are the
+        same as with all points, from (3, K) segment distances instead of (M, K) products."""
+        caps = self._capsules
+        start, end = centres[caps.first], centres[caps.last]  # (L, 3)
+        axis = end - start
+        length = np.linalg.norm(axis, axis=1)  # (L,)
+        unit = axis / length[:, None]
+        radius = np.maximum(caps.radius - self.config.allowance, 0.0)  # (L,)
+        rel_sq = self._sq_points[:, None] - 2.0 * self._points @ start.T + np.einsum(
+            "li,li->l", start, start)  # (K, L) |p - a|^2  # fmt: skip
+        along = self._points @ unit.T - np.einsum("li,li->l", start, unit)  # (K, L)
+        foot = np.clip(along, 0.0, length)
+        seg_sq = rel_sq - foot * (2.0 * along - foot)  # squared distance to the segment
+        reach_f = self._full_reach  # (K,)
+        lift = max(0.0, -float(ground_clear.min())) + _EXIT_EPS + 1e-6
+        # + 1 um: the products round differently from these distances
+        bound = radius[None, :] + np.maximum(reach_f, lift)[:, None] + 1e-6  # (K, L)
+        return np.flatnonzero(np.any(seg_sq < bound * bound, axis=1))
 
     def _finger_values(self, dist: np.ndarray, radius: np.ndarray) -> np.ndarray:
         """First term of eq. (9) per (point, finger) pair inside the finger, over ``c1``."""
@@ -650,7 +689,7 @@ class KinematicOptimizer:
         to_table = min(float(np.abs(up) @ t_max), float(np.abs(up).max()) * l1_bound)
         return to_finger + rotation, to_table + rotation
 
-    def _capsule_term(self, pose, fingers, rot, capsules: _Capsules, near: np.ndarray | None):
+    def _capsule_term(self, pose, fingers, scene: _Scene, near: np.ndarray | None):
         """First term of eq. (9) over ``c1`` for links scored as capsules: ``(P, 3, 3)``
         rotations and ``(P, 3)`` translations of corrections -> ``(P,)``.
 
@@ -658,13 +697,15 @@ class KinematicOptimizer:
         point) pair counts once, with the point's depth in the capsule (its distance to the
         segment), instead of once for every sphere around it (a point near a link is near
         several of its 20 spheres), so there are fewer pairs to score. With ``near``
-        ``(M, K)`` (the points some correction in the search box brings near a sphere) only the
-        pairs of a link and the points near any of its spheres are scored (the spheres cover
-        the capsule to the 0.25 mm dent, inside the preselection's margin); None: all pairs.
+        ``(M, C)`` (which of ``scene``'s points some correction in the search box brings near
+        a sphere) only the pairs of a link and the points near any of its spheres are scored
+        (the spheres cover the capsule to the 0.25 mm dent, inside the preselection's margin);
+        None: all pairs.
         For ``q = R_T p + t`` and a segment from ``a`` along the unit ``e`` (in ``O_t``), both
         ``|q - a|^2 - r^2`` and ``(q - a).e`` are linear in the features ``[2 p, 1, |p|^2]``.
         """
-        centres = (fingers - pose[4:]) @ rot  # (M, 3) sphere centres in O_t
+        capsules = self._capsules
+        centres = (fingers - pose[4:]) @ scene.rot  # (M, 3) sphere centres in O_t
         start, end = centres[capsules.first], centres[capsules.last]  # (L, 3)
         axis = end - start
         length = np.linalg.norm(axis, axis=1)  # (L,)
@@ -674,6 +715,7 @@ class KinematicOptimizer:
             pair_link, pair_point = (a.ravel() for a in np.indices((len(start), len(self._points))))
         else:
             pair_link, pair_point = np.nonzero(np.logical_or.reduceat(near, capsules.starts, 0))
+            pair_point = scene.points(pair_point)
         features = np.ascontiguousarray(self._feat_f[:, pair_point].T)  # (Q, 5)
         bounds = np.searchsorted(pair_link, np.arange(len(start) + 1))
         groups = [(i, bounds[i], bounds[i + 1]) for i in range(len(start))
@@ -751,18 +793,20 @@ class KinematicOptimizer:
         pair_sphere = pair_point = None
         if box is not None:
             reach_f, reach_g = self._reach(box[0], box[1], up, box[2])
-            reach_sq = (radius[:, None] + reach_f[None, :]) ** 2  # (N, K)
+            reach_col = reach_f if scene.columns is None else reach_f[scene.columns]  # (C,)
+            reach_sq = (radius[:, None] + reach_col[None, :]) ** 2  # (N, C)
         if capsules is not None:
-            near = None if box is None else scene.finger_sq < reach_sq  # (M, K)
-            capsule_term = self._capsule_term(pose, fingers, rot, capsules, near)
+            near = None if box is None else scene.finger_sq < reach_sq  # (M, C)
+            capsule_term = self._capsule_term(pose, fingers, scene, near)
             n_fingers = 0  # the capsules replace the spheres below
         else:
             capsule_term = None
         if box is not None:
             if sparse:
                 pair_sphere, pair_point = np.nonzero(scene.finger_sq < reach_sq)  # (Q,) each
+                pair_point = scene.points(pair_point)
             # (the capsules have their own pairs: no sphere points to select)
-            idx_f = (np.flatnonzero(np.any(scene.finger_sq < reach_sq, axis=0))
+            idx_f = (scene.points(np.flatnonzero(np.any(scene.finger_sq < reach_sq, axis=0)))
                      if capsule_term is None else np.zeros(0, dtype=int))  # fmt: skip
             idx_g = np.flatnonzero(scene.ground_clear < reach_g)
             feat_f = self._feat_f[:, idx_f]  # (5, Kf): [2p, 1, |p|^2]
@@ -896,11 +940,12 @@ class KinematicOptimizer:
         lift = np.array([0.0, 0.0, ground_depth + _EXIT_EPS if ground_depth > 0.0 else 0.0])
         # points that are, or after the lift may be, inside a finger
         reach_sq = ((radius + lift[2] + 1e-6) ** 2)[:, None]  # (N, 1)
-        near = np.flatnonzero(np.any(scene.finger_sq < reach_sq, axis=0))
+        within = scene.finger_sq < reach_sq  # (N, C)
+        near = scene.points(np.flatnonzero(np.any(within, axis=0)))
         world = self._points[near] @ scene.rot.T + pose[4:]  # (k, 3)
         moves = [lift] if ground_depth > 0.0 else []
         after_lift = []
-        for n in range(fingers.shape[0]):
+        for n in np.flatnonzero(np.any(within, axis=1)):  # the others free no point
             rel = world - fingers[n]
             moves.extend(m for m in self._finger_pushes(rel, float(radius[n])) if m is not None)
             if ground_depth > 0.0:
@@ -1066,7 +1111,9 @@ class KinematicOptimizer:
         scene = self._scene(pose, fingers)
         radius = np.broadcast_to(self._radius, (fingers.shape[0],))
         if self._capsules is not None and fingers.shape[0] == self.links.n_spheres:
-            term = self._capsule_term(pose, fingers, scene.rot, self._capsules, None)
+            # at the identity only the points near a link can be inside it (see _scene)
+            near = np.ones(scene.finger_sq.shape, dtype=bool)
+            term = self._capsule_term(pose, fingers, scene, near)
             finger = float(term(np.eye(3)[None], np.zeros((1, 3)))[0])
             ground = float(self._ground_values(scene.ground_clear[scene.ground_clear < 0.0]).sum())
             cost_before = self.config.c_penetration * (finger + ground)

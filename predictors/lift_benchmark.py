@@ -71,7 +71,15 @@ __all__ = [
     "OPTIMISED",
     "LiftBenchConfig",
     "lag_seconds",
+    "ObjectLifts",
+    "clean_lift",
+    "collect_object",
+    "fit_physics",
+    "physics_key",
+    "physics_keys",
     "run_object",
+    "run_split",
+    "summarise_object",
     "learned_predictors",
     "lag_sweep",
     "goals",
@@ -208,41 +216,199 @@ def _score(test: LiftEpisode, pred: np.ndarray, probe: LinkPenetrationProbe) -> 
     }
 
 
-LearnedFactory = Callable[[str, list[LiftEpisode], LiftEpisode, LiftBenchConfig, set],
+# learned(object, train, test, config, wanted, clean_cache) -> fitted learned conditions
+LearnedFactory = Callable[[str, list[LiftEpisode], LiftEpisode, LiftBenchConfig, set, dict],
                           dict[str, MotionPredictor]]  # fmt: skip
+
+
+def physics_keys(config: LiftBenchConfig, splits=None) -> list:
+    """The physics fits splits ``splits`` (default: all of ``config``'s) need: ``"default"``
+    and one tuning per distinct set of tuning lifts (:func:`physics_key`)."""
+    wanted = set(config.conditions)
+    keys: list = ["default"] if "physics_default" in wanted else []
+    if "physics_tuned" in wanted:
+        for index in config.split_indices if splits is None else splits:
+            if physics_key(index, config) not in keys:
+                keys.append(physics_key(index, config))
+    return keys
+
+
+def physics_key(index: int, config: LiftBenchConfig) -> tuple[int, ...]:
+    """The tuning lifts of split ``index`` (indices): its first ``physics_tune_trajectories``
+    training lifts."""
+    train = [i for i in range(config.episodes) if i != index]
+    return tuple(train[: config.physics_tune_trajectories])
+
+
+def fit_physics(
+    object_name: str, episodes: list[LiftEpisode], key, config: LiftBenchConfig
+) -> LiftPhysicsPredictor:
+    """The physics predictor of :func:`physics_keys`' ``key``: the nominal model
+    (``"default"``) or mass and friction tuned on the lifts of the indices ``key``."""
+    if key == "default":
+        return LiftPhysicsPredictor(object_name).fit([e.trajectory for e in episodes])
+    return LiftPhysicsPredictor(
+        object_name,
+        tune=True,
+        tune_trajectories=config.physics_tune_trajectories,
+        tune_max_evals=config.physics_tune_evals,
+    ).fit([episodes[i].trajectory for i in key])
 
 
 def _references(
     object_name: str,
-    train: list[LiftEpisode],
-    test: LiftEpisode,
+    episodes: list[LiftEpisode],
+    index: int,
     config: LiftBenchConfig,
-    physics_cache: dict,
+    physics: dict,
 ) -> dict[str, MotionPredictor]:
-    """The non-learned conditions for one split (physics fits shared between splits that use
-    the same tuning lifts)."""
+    """The non-learned conditions for split ``index`` (test lift ``episodes[index]``);
+    ``physics`` holds the fits of :func:`physics_keys` (filled here when missing)."""
     wanted = set(config.conditions)
-    trajs = [e.trajectory for e in train]
+    test = episodes[index]
+    trajs = [e.trajectory for i, e in enumerate(episodes) if i != index]
     out: dict[str, MotionPredictor] = {}
     if "constant" in wanted:
         out["constant"] = ConstantPredictor().fit(trajs)
     if "rigid_grasp" in wanted:
         out["rigid_grasp"] = RigidGraspPredictor(test.scan.points, test.link_spheres).fit(trajs)
-    if "physics_default" in wanted:
-        if "default" not in physics_cache:
-            physics_cache["default"] = LiftPhysicsPredictor(object_name).fit(trajs)
-        out["physics_default"] = physics_cache["default"]
-    if "physics_tuned" in wanted:
-        key = tuple(t.seed for t in trajs[: config.physics_tune_trajectories])
-        if key not in physics_cache:
-            physics_cache[key] = LiftPhysicsPredictor(
-                object_name,
-                tune=True,
-                tune_trajectories=config.physics_tune_trajectories,
-                tune_max_evals=config.physics_tune_evals,
-            ).fit(trajs)
-        out["physics_tuned"] = physics_cache[key]
+    tuned = physics_key(index, config)
+    for name, key in (("physics_default", "default"), ("physics_tuned", tuned)):
+        if name in wanted:
+            if key not in physics:
+                physics[key] = fit_physics(object_name, episodes, key, config)
+            out[name] = physics[key]
     return out
+
+
+@dataclasses.dataclass
+class ObjectLifts:
+    """One object's recorded lifts and what every split shares (see :func:`run_split`)."""
+
+    name: str
+    episodes: list[LiftEpisode]
+    hidden_physics: dict[str, float]
+    collect_s: float
+    cleaned: dict = dataclasses.field(default_factory=dict)  # lift seed -> (T, 7) cleaned track
+    physics: dict = dataclasses.field(default_factory=dict)  # physics_keys -> fitted predictor
+    clean_s: float = 0.0
+    physics_s: float = 0.0
+
+
+def collect_object(object_name: str, config: LiftBenchConfig) -> ObjectLifts:
+    """The object's ``config.episodes`` lifts under its hidden physics."""
+    tic = time.perf_counter()
+    physics = hidden_physics(object_name, config.seed)
+    episodes = collect_lifts(object_name, config.episodes, config.seed, physics="hidden")
+    return ObjectLifts(object_name, episodes, physics, time.perf_counter() - tic)
+
+
+def clean_lift(episode: LiftEpisode, config: LiftBenchConfig) -> np.ndarray:
+    """The lift's tracked poses ``(T, 7)`` cleaned by eq. (9) (height term off) against its
+    links, on the cloud scanned in that lift."""
+    checker, links = _checker_and_links(episode, config)
+    cleaner = _optimizer(checker, links, config, height_term=False)
+    return cleaner.clean_track_links(
+        episode.trajectory.tracked_object_pose, episode.trajectory.link_poses
+    )
+
+
+def run_split(
+    lifts: ObjectLifts,
+    index: int,
+    config: LiftBenchConfig,
+    learned: LearnedFactory | None = None,
+    probe: LinkPenetrationProbe | None = None,
+) -> dict[str, Any]:
+    """Split ``index`` (test lift ``index``, train on the others): every condition fitted and
+    rolled out, scored (JSON-ready row with ``"timings_s"`` and, per condition, the predicted
+    pose at :func:`_snapshot_frame` under ``"snapshot"``). Cleaned tracks and physics fits
+    missing from ``lifts`` are computed and kept there."""
+    name, episodes = lifts.name, lifts.episodes
+    probe = probe or LinkPenetrationProbe(name)
+    test = episodes[index]
+    train = [e for i, e in enumerate(episodes) if i != index]
+    t0 = time.perf_counter()
+    predictors = _references(name, episodes, index, config, lifts.physics)
+    wanted = set(config.conditions) & set(LEARNED)
+    if wanted and learned is not None:
+        predictors.update(learned(name, train, test, config, wanted, lifts.cleaned))
+    timings: dict[str, Any] = {"fit_s": time.perf_counter() - t0, "predict_s": {}}
+    row: dict[str, Any] = {"test_index": index, "test_seed": test.trajectory.seed,
+                           "conditions": {}, "snapshot": {}}  # fmt: skip
+    frame = _snapshot_frame(test)
+    for cond in config.conditions:
+        if cond not in predictors:
+            continue
+        t1 = time.perf_counter()
+        traj = test.trajectory
+        pred = predictors[cond].rollout(traj.tracked_object_pose[:2], traj.finger_pose)
+        timings["predict_s"][cond] = time.perf_counter() - t1
+        score = _score(test, pred, probe)
+        if cond in PHYSICS:
+            score["held_s"] = predictors[cond].held_seconds
+        row["conditions"][cond] = score
+        row["snapshot"][cond] = pred[frame].tolist()
+    row["held_s_true"] = held_seconds(test.link_contacts, DT)
+    if "kde" in predictors:  # the carried residual's scale chosen on held-out training lifts
+        row["kde_residual_scale"] = float(predictors["kde"].residual_scale)
+    row["timings_s"] = timings
+    return row
+
+
+def split_line(name: str, row: dict[str, Any]) -> str:
+    """One log line of a split's final position errors."""
+    return f"{name} split {row['test_index']}: " + ", ".join(
+        f"{n} {s['final_pos_mm']:.0f} mm" for n, s in row["conditions"].items()
+    )
+
+
+def summarise_object(
+    lifts: ObjectLifts, rows: list[dict[str, Any]], config: LiftBenchConfig
+) -> dict[str, Any]:
+    """The object's result (JSON-ready) from its split rows (:func:`run_split`, in
+    ``config.split_indices`` order)."""
+    episodes = lifts.episodes
+    first = episodes[config.split_indices[0]]
+    timings: dict[str, Any] = {
+        "collect_s": lifts.collect_s, "clean_s": lifts.clean_s, "physics_s": lifts.physics_s,
+        "fit_s": 0.0, "predict_s": {},
+    }  # fmt: skip
+    for row in rows:
+        timings["fit_s"] += row["timings_s"]["fit_s"]
+        for cond, value in row["timings_s"]["predict_s"].items():
+            timings["predict_s"][cond] = timings["predict_s"].get(cond, 0.0) + value
+    frame = _snapshot_frame(first)
+    result: dict[str, Any] = {
+        "hidden_physics": lifts.hidden_physics,
+        "splits": [
+            {
+                **{k: v for k, v in s.items() if k not in ("conditions", "snapshot", "timings_s")},
+                "conditions": {
+                    c: {m: v for m, v in d.items() if m != "pos_mm_curve"}
+                    for c, d in s["conditions"].items()
+                },
+            }
+            for s in rows
+        ],  # fmt: skip
+        "conditions": _summaries(rows, config.conditions),
+        "curves": _curves(rows, config.conditions),
+        "timings_s": timings,
+        "snapshot": {
+            "test_index": config.split_indices[0],
+            "frame": frame,
+            "true": first.trajectory.object_pose[frame].tolist(),
+            "links": first.trajectory.finger_pose[frame].tolist(),
+            "link_spheres": first.link_spheres.tolist(),
+            "points": first.scan.points.tolist(),
+            "predicted": rows[0]["snapshot"],
+        },
+    }
+    if "physics_tuned" in config.conditions:
+        result["physics_tuned_params"] = {
+            str(k): v.physics for k, v in lifts.physics.items() if k != "default"
+        }
+    return result
 
 
 def run_object(
@@ -252,84 +418,23 @@ def run_object(
     log: Callable[[str], None] = print,
     progress: Callable[[], None] | None = None,
 ) -> dict[str, Any]:
-    """Every split of one object (JSON-ready). ``learned(object, train, test, config, wanted)``
-    returns the fitted learned conditions of a split; ``progress`` is called after each split."""
-    tic = time.perf_counter()
-    physics = hidden_physics(object_name, config.seed)
-    episodes = collect_lifts(object_name, config.episodes, config.seed, physics="hidden")
-    collect_s = time.perf_counter() - tic
-    log(f"{object_name}: {len(episodes)} lifts in {collect_s:.1f} s (hidden physics {physics})")
+    """Every split of one object in this process (JSON-ready). ``learned(object, train, test,
+    config, wanted, clean_cache)`` returns the fitted learned conditions of a split;
+    ``progress`` is called after each split. (``scripts/bench_lift.py`` runs the same parts,
+    :func:`collect_object`, :func:`clean_lift`, :func:`fit_physics` and :func:`run_split`, as
+    parallel jobs; the results are the same.)"""
+    lifts = collect_object(object_name, config)
+    log(f"{object_name}: {len(lifts.episodes)} lifts in {lifts.collect_s:.1f} s (hidden "
+        f"physics {lifts.hidden_physics})")  # fmt: skip
     probe = LinkPenetrationProbe(object_name)
-    physics_cache: dict = {}
-    splits: list[dict[str, Any]] = []
-    timings = {"collect_s": collect_s, "fit_s": 0.0, "predict_s": {}}
-    snapshot: dict[str, Any] = {}
+    rows = []
     for index in config.split_indices:
-        test = episodes[index]
-        train = [e for i, e in enumerate(episodes) if i != index]
-        t0 = time.perf_counter()
-        predictors = _references(object_name, train, test, config, physics_cache)
-        wanted = set(config.conditions) & set(LEARNED)
-        if wanted and learned is not None:
-            predictors.update(learned(object_name, train, test, config, wanted))
-        timings["fit_s"] += time.perf_counter() - t0
-        row: dict[str, Any] = {"test_index": index, "test_seed": test.trajectory.seed,
-                               "conditions": {}}  # fmt: skip
-        for name in config.conditions:
-            if name not in predictors:
-                continue
-            t1 = time.perf_counter()
-            traj = test.trajectory
-            pred = predictors[name].rollout(traj.tracked_object_pose[:2], traj.finger_pose)
-            timings["predict_s"][name] = timings["predict_s"].get(name, 0.0) + (
-                time.perf_counter() - t1
-            )
-            score = _score(test, pred, probe)
-            if name in PHYSICS:
-                score["held_s"] = predictors[name].held_seconds
-            row["conditions"][name] = score
-            if index == config.split_indices[0]:
-                snapshot[name] = pred[_snapshot_frame(test)].tolist()
-        row["held_s_true"] = held_seconds(test.link_contacts, DT)
-        if "kde" in predictors:  # the carried residual's scale chosen on held-out training lifts
-            row["kde_residual_scale"] = float(predictors["kde"].residual_scale)
-        splits.append(row)
+        row = run_split(lifts, index, config, learned, probe)
+        rows.append(row)
         if progress is not None:
             progress()
-        log(f"{object_name} split {index}: " + ", ".join(
-            f"{n} {s['final_pos_mm']:.0f} mm" for n, s in row["conditions"].items()
-        ))  # fmt: skip
-    first = episodes[config.split_indices[0]]
-    result: dict[str, Any] = {
-        "hidden_physics": physics,
-        "splits": [
-            {
-                **{k: v for k, v in s.items() if k != "conditions"},
-                "conditions": {
-                    c: {m: v for m, v in d.items() if m != "pos_mm_curve"}
-                    for c, d in s["conditions"].items()
-                },
-            }
-            for s in splits
-        ],  # fmt: skip
-        "conditions": _summaries(splits, config.conditions),
-        "curves": _curves(splits, config.conditions),
-        "timings_s": timings,
-        "snapshot": {
-            "test_index": config.split_indices[0],
-            "frame": _snapshot_frame(first),
-            "true": first.trajectory.object_pose[_snapshot_frame(first)].tolist(),
-            "links": first.trajectory.finger_pose[_snapshot_frame(first)].tolist(),
-            "link_spheres": first.link_spheres.tolist(),
-            "points": first.scan.points.tolist(),
-            "predicted": snapshot,
-        },
-    }
-    if "physics_tuned" in config.conditions:
-        result["physics_tuned_params"] = {
-            str(k): v.physics for k, v in physics_cache.items() if k != "default"
-        }
-    return result
+        log(split_line(object_name, row))
+    return summarise_object(lifts, rows, config)
 
 
 def _snapshot_frame(episode: LiftEpisode) -> int:
@@ -528,11 +633,7 @@ def _cleaned(episode: LiftEpisode, config: LiftBenchConfig, cache: dict) -> np.n
     cloud scanned in that lift; once per lift (cached by seed)."""
     key = episode.trajectory.seed
     if key not in cache:
-        checker, links = _checker_and_links(episode, config)
-        cleaner = _optimizer(checker, links, config, height_term=False)
-        cache[key] = cleaner.clean_track_links(
-            episode.trajectory.tracked_object_pose, episode.trajectory.link_poses
-        )
+        cache[key] = clean_lift(episode, config)
     return cache[key]
 
 
@@ -596,13 +697,19 @@ def learned_predictors(
     return out
 
 
-def lag_sweep(object_name: str, config: LiftBenchConfig, log=print) -> list[dict[str, float]]:
+def lag_sweep(
+    object_name: str, config: LiftBenchConfig, log=print, lifts: ObjectLifts | None = None
+) -> list[dict[str, float]]:
     """The paper's latency vs the KDE's bandwidth: ``kde`` with its chosen bandwidths scaled by
     each of ``config.lag_scales``, on the first ``config.lag_splits`` splits; per scale the
-    median lag (s), eq. (10) error and final position error (mm)."""
-    episodes = collect_lifts(object_name, config.episodes, config.seed, physics="hidden")
+    median lag (s), eq. (10) error and final position error (mm). ``lifts``: the object's lifts
+    and cleaned tracks if collected already (:func:`collect_object`)."""
+    if lifts is None:
+        episodes = collect_lifts(object_name, config.episodes, config.seed, physics="hidden")
+        cache = _CLEAN_CACHE.setdefault((object_name, config.seed), {})
+    else:
+        episodes, cache = lifts.episodes, lifts.cleaned
     probe = LinkPenetrationProbe(object_name)
-    cache = _CLEAN_CACHE.setdefault((object_name, config.seed), {})
     rows = {scale: [] for scale in config.lag_scales}
     for index in config.split_indices[: config.lag_splits]:
         test = episodes[index]

@@ -5,9 +5,10 @@ with its own randomised reference, the object's physics hidden; train on 11, pre
 open loop over 15 s from the tracked start and the recorded finger links, for every split. The
 conditions, metrics and goals are in :mod:`predictors.lift_benchmark`. Prints markdown tables
 and the goals (met / NOT met, with the numbers), writes JSON (``--json``) and figures (Fig. 9
-clouds, error vs time) under ``--out``. Each object's result is saved when done, so a rerun
-with the same settings resumes (``--fresh`` starts over); ``--workers`` runs the objects in
-parallel processes (default 2).
+clouds, error vs time) under ``--out``. The work runs as jobs on ``--workers`` processes
+(default 2): per object the collection, then each lift's cleaning and each physics fit, then one
+job per split and the lag sweep, so both cores stay busy to the end. Each split's result is
+saved when done, so a rerun with the same settings resumes (``--fresh`` starts over).
 
 Examples:
     python scripts/bench_lift.py                 # default run: 3 objects x 12 splits
@@ -32,27 +33,178 @@ from predictors.lift_benchmark import (
     LEARNED,
     PHYSICS,
     LiftBenchConfig,
+    ObjectLifts,
+    clean_lift,
+    collect_object,
+    fit_physics,
     goals,
     lag_sweep,
     learned_predictors,
     paired,
+    physics_key,
+    physics_keys,
     plot_error_curves,
     plot_final_clouds,
-    run_object,
+    run_split,
+    split_line,
+    summarise_object,
 )
 
 SCHEMA_KEYS = ("final_pos_mm", "final_rot_deg", "mean_err", "lag_s", "penetration_mm", "held_s")
 
 
-def _run_object(obj: str, config: LiftBenchConfig, log=None, progress=None) -> tuple[dict, list]:
-    """One object's splits and lag sweep (in a worker process when ``--workers`` > 1)."""
+# ------------------------------------------------------------------------------ jobs
+# The run is split into jobs that two processes share evenly: per object its collection, then
+# the cleaning of each lift and each physics fit, then one job per split (the lag sweep beside
+# them). Every job is seeded on its own (lifts by their seeds, optimisers and KDEs by the
+# config's seed per split), so the layout does not change the numbers: ``run_object`` in one
+# process gives the same results (tests/test_lift_benchmark.py).
+
+
+def _timed(fn, *args):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    tic = time.perf_counter()
+    value = fn(*args)
+    return value, time.perf_counter() - tic
+
+
+def _split_job(lifts: ObjectLifts, index: int, config: LiftBenchConfig) -> dict:
+    return to_jsonable(run_split(lifts, index, config, learned=learned_predictors))
+
+
+def _lag_job(lifts: ObjectLifts, config: LiftBenchConfig) -> list:
     lines: list[str] = []
-    log = log or lines.append
-    result = run_object(obj, config, learned=learned_predictors, log=log, progress=progress)
-    if obj in config.lag_objects and "kde" in config.conditions and config.lag_scales:
-        result["lag_vs_bandwidth"] = lag_sweep(obj, config, log=log)
-    return to_jsonable(result), lines
+    return to_jsonable(lag_sweep(lifts.name, config, log=lines.append, lifts=lifts))
+
+
+class _InlineExecutor:
+    """``submit`` runs the job at once (``--workers 1``), for the same scheduler."""
+
+    def submit(self, fn, *args) -> concurrent.futures.Future:
+        future: concurrent.futures.Future = concurrent.futures.Future()
+        future.set_result(fn(*args))
+        return future
+
+    def shutdown(self, cancel_futures: bool = False) -> None:
+        pass
+
+
+def _needs_lag(obj: str, config: LiftBenchConfig) -> bool:
+    return obj in config.lag_objects and "kde" in config.conditions and bool(config.lag_scales)
+
+
+def _train_lifts(indices, config: LiftBenchConfig) -> set[int]:
+    """The lifts some split of ``indices`` trains on."""
+    return {i for index in indices for i in range(config.episodes) if i != index}
+
+
+def run_objects(todo: list[str], config: LiftBenchConfig, workers: int, out: Path, key: dict,
+                bar, fresh: bool = False) -> dict:  # fmt: skip
+    """Every object of ``todo`` (JSON-ready results), as jobs on ``workers`` processes; each
+    split's row and the lag sweep are saved as they finish (under ``out``), and a rerun with the
+    same config only runs what is missing (``fresh``: everything)."""
+    executor = (concurrent.futures.ProcessPoolExecutor(workers) if workers > 1
+                else _InlineExecutor())  # fmt: skip
+    rows: dict[str, dict[int, dict]] = {obj: {} for obj in todo}
+    lags: dict[str, list] = {}
+    for obj in todo:
+        for index in config.split_indices:
+            saved = None if fresh else _load(out / f"{obj}_split{index}.json", key)
+            if saved is not None:
+                rows[obj][index] = saved
+                bar.update()
+        lag = [] if not _needs_lag(obj, config) else None if fresh else (
+            _load(out / f"{obj}_lag.json", key))  # fmt: skip
+        if lag is not None:
+            lags[obj] = lag
+    lifts: dict[str, ObjectLifts] = {}
+    waiting: dict[str, int] = {}  # jobs an object's splits wait for
+    pending: dict[concurrent.futures.Future, tuple] = {}
+
+    def submit(job: tuple, fn, *args) -> None:
+        pending[executor.submit(_timed, fn, *args)] = job
+
+    def start_splits(obj: str) -> None:
+        if obj not in lags:
+            submit(("lag", obj), _lag_job, lifts[obj], config)
+        for index in config.split_indices:
+            if index not in rows[obj]:
+                # only the physics fits this split uses (each pickles a MuJoCo model)
+                physics = {k: v for k, v in lifts[obj].physics.items()
+                           if k in ("default", physics_key(index, config))}  # fmt: skip
+                job_lifts = dataclasses.replace(lifts[obj], physics=physics)
+                submit(("split", obj, index), _split_job, job_lifts, index, config)
+
+    try:
+        for obj in todo:
+            submit(("collect", obj), collect_object, obj, config)
+        while pending:
+            done, _ = concurrent.futures.wait(pending, return_when="FIRST_COMPLETED")
+            for future in done:
+                job = pending.pop(future)
+                kind, obj = job[:2]
+                value, seconds = future.result()
+                if kind == "collect":
+                    lifts[obj] = value
+                    tqdm.write(f"{obj}: {len(value.episodes)} lifts in {value.collect_s:.1f} s "
+                               f"(hidden physics {value.hidden_physics})")  # fmt: skip
+                    missing = [i for i in config.split_indices if i not in rows[obj]]
+                    needed = set()  # the lifts whose cleaned tracks a learned condition uses
+                    if set(config.conditions) & set(LEARNED):
+                        needed = _train_lifts(missing, config)
+                    if obj not in lags:
+                        needed |= _train_lifts(config.split_indices[: config.lag_splits], config)
+                    keys = physics_keys(config, missing)
+                    for i in sorted(needed):
+                        submit(("clean", obj, i), clean_lift, value.episodes[i], config)
+                    for k in keys:
+                        submit(("physics", obj, k), fit_physics, obj, value.episodes, k, config)
+                    waiting[obj] = len(needed) + len(keys)
+                elif kind == "clean":
+                    episode = lifts[obj].episodes[job[2]]
+                    lifts[obj].cleaned[episode.trajectory.seed] = value
+                    lifts[obj].clean_s += seconds
+                elif kind == "physics":
+                    lifts[obj].physics[job[2]] = value
+                    lifts[obj].physics_s += seconds
+                elif kind == "split":
+                    rows[obj][job[2]] = value
+                    _save_json(out / f"{obj}_split{job[2]}.json", {"config": key, "result": value})
+                    tqdm.write(split_line(obj, value))
+                    bar.update()
+                elif kind == "lag":
+                    lags[obj] = value
+                    _save_json(out / f"{obj}_lag.json", {"config": key, "result": value})
+                if kind in ("clean", "physics"):
+                    waiting[obj] -= 1
+                if kind == "collect" and waiting[obj] == 0 or kind in ("clean", "physics") and (
+                        waiting[obj] == 0):  # fmt: skip
+                    start_splits(obj)
+    except BaseException:
+        executor.shutdown(cancel_futures=True)
+        raise
+    executor.shutdown()
+    results = {}
+    for obj in todo:
+        if obj not in lifts:  # every split was saved: the summary still needs the lifts
+            lifts[obj] = collect_object(obj, config)
+        result = summarise_object(lifts[obj], [rows[obj][i] for i in config.split_indices],
+                                  config)  # fmt: skip
+        if _needs_lag(obj, config):
+            result["lag_vs_bandwidth"] = lags[obj]
+        results[obj] = to_jsonable(result)
+    return results
+
+
+def _load(path: Path, key: dict):
+    """A saved job result if it was made with the same config, else None."""
+    if not path.exists():
+        return None
+    try:
+        saved = json.loads(path.read_text())
+    except (json.JSONDecodeError, OSError):
+        return None  # unreadable: redo it
+    return saved["result"] if saved.get("config") == key else None
 
 
 def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
@@ -180,7 +332,7 @@ def main(argv: list[str] | None = None) -> dict:
     )  # fmt: skip
     parser.add_argument(
         "--workers", type=int, default=min(2, os.cpu_count() or 1),
-        help="processes, one object each (default: 2, or 1 on a single core)",
+        help="processes sharing the jobs (default: 2, or 1 on a single core)",
     )  # fmt: skip
     args = parser.parse_args(argv)
     config = config_from_args(args)
@@ -199,20 +351,9 @@ def main(argv: list[str] | None = None) -> dict:
                 continue
         todo.append(obj)
     bar = tqdm(total=len(todo) * len(config.split_indices), desc="lift splits")
-    if args.workers > 1 and len(todo) > 1:  # one object per process
-        with concurrent.futures.ProcessPoolExecutor(min(args.workers, len(todo))) as pool:
-            futures = {pool.submit(_run_object, obj, config): obj for obj in todo}
-            for future in concurrent.futures.as_completed(futures):
-                obj = futures[future]
-                results[obj], lines = future.result()
-                for line in lines:
-                    tqdm.write(line)
-                _save_json(out / f"{obj}.json", {"config": key, "result": results[obj]})
-                bar.update(len(config.split_indices))
-    else:
-        for obj in todo:
-            results[obj], _ = _run_object(obj, config, log=tqdm.write, progress=bar.update)
-            _save_json(out / f"{obj}.json", {"config": key, "result": results[obj]})
+    for obj, result in run_objects(todo, config, args.workers, out, key, bar, args.fresh).items():
+        results[obj] = result
+        _save_json(out / f"{obj}.json", {"config": key, "result": result})
     results = {obj: results[obj] for obj in config.objects}
     bar.close()
     wall = time.perf_counter() - t0

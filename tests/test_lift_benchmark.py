@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 
 import numpy as np
@@ -43,15 +44,24 @@ def test_config_refuses_unknown_names():
         LiftBenchConfig(splits=(12,))
 
 
-@pytest.mark.slow
-def test_a_small_end_to_end_lift_prediction_runs_in_under_a_minute():
-    config = LiftBenchConfig(
-        objects=("box",), episodes=4, splits=(0,), lag_scales=(),
-        conditions=("constant", "rigid_grasp", "physics_default", "kde", "kde_opt", "kde_object"),
-    )  # fmt: skip
+SMALL = LiftBenchConfig(
+    objects=("box",), episodes=4, splits=(0,), lag_scales=(),
+    conditions=("constant", "rigid_grasp", "physics_default", "kde", "kde_opt", "kde_object"),
+)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def small_run():
     cpu = time.process_time()
-    result = run_object("box", config, learned=learned_predictors, log=lambda _: None)
-    assert time.process_time() - cpu < 60.0  # CPU time: the machine's other load does not count
+    result = run_object("box", SMALL, learned=learned_predictors, log=lambda _: None)
+    return result, time.process_time() - cpu  # CPU time: the machine's other load does not count
+
+
+@pytest.mark.slow
+def test_a_small_end_to_end_lift_prediction_runs_in_under_a_minute(small_run):
+    config = SMALL
+    result, cpu_s = small_run
+    assert cpu_s < 60.0
     assert [s["test_index"] for s in result["splits"]] == [0]
     for name in config.conditions:
         summary = result["conditions"][name]
@@ -66,3 +76,41 @@ def test_a_small_end_to_end_lift_prediction_runs_in_under_a_minute():
     assert cond["kde"]["mean_err"] < cond["kde_object"]["mean_err"]
     rows = goals({"box": result})
     assert any("2 mm" in g["goal"] for g in rows)
+
+
+@pytest.mark.slow
+def test_the_scripts_parallel_jobs_give_the_same_numbers_and_resume(small_run, tmp_path):
+    """bench_lift.py splits the run into jobs on 2 processes (collection, cleaning, physics,
+    splits); each is seeded on its own, so the numbers equal run_object's in one process, and a
+    rerun loads the saved splits instead of recomputing them."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import bench_lift
+
+    class Bar:
+        def __init__(self):
+            self.n = 0
+
+        def update(self, n=1):
+            self.n += n
+
+    key = {"test": 1}
+    bar = Bar()
+    parallel = bench_lift.run_objects(["box"], SMALL, 2, tmp_path, key, bar)["box"]
+    expected, _ = small_run
+    assert bar.n == 1
+    for name in SMALL.conditions:
+        assert parallel["splits"][0]["conditions"][name] == expected["splits"][0]["conditions"][
+            name], name  # fmt: skip
+    assert parallel["snapshot"]["predicted"] == expected["snapshot"]["predicted"]
+    saved = tmp_path / "box_split0.json"
+    assert saved.exists()
+    # a rerun with the same key resumes: the split is read back, not recomputed
+    row = json.loads(saved.read_text())
+    row["result"]["conditions"]["kde"]["final_pos_mm"] = -1.0  # marks the saved copy
+    saved.write_text(json.dumps(row))
+    again = bench_lift.run_objects(["box"], SMALL, 1, tmp_path, key, Bar())["box"]
+    assert again["splits"][0]["conditions"]["kde"]["final_pos_mm"] == -1.0
+    assert bench_lift._load(saved, {"test": 2}) is None  # made with another config: redone
