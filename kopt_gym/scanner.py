@@ -223,6 +223,7 @@ def densify_surface(
     subdivisions: int = 3,
     neighbours: int = 12,
     planarity: float = 0.035,
+    curvature_neighbours: int | None = 30,
 ) -> np.ndarray:
     """A denser, denoised surface sample ``(M, 3)`` of a voxel-downsampled cloud ``(N, 3)`` (m,
     any frame), for sphere-to-point checks that must not let a sphere sink between points.
@@ -239,6 +240,16 @@ def densify_surface(
     non-planar neighbourhoods (edges, corners) are kept as measured, without splats. On the lift
     scans (5 mm voxels) the points lie 0.64 mm (std) off the true box and the densified ones
     0.27 mm.
+
+    On a curved face a plane through the neighbours lies inside a convex surface (by a third of
+    the sagitta across them: 0.4 mm on the 3 cm bottle), so with ``curvature_neighbours`` the
+    point and its splats are instead placed on a quadric height field ``h(u, v) = c0 + c1 u +
+    c2 v + c3 u^2 + c4 u v + c5 v^2`` over that plane, least-squares fitted to the point's
+    ``curvature_neighbours`` nearest points (more than ``neighbours``: six coefficients must
+    average the noise). On three seed-0 lifts per object (450 perturbed held poses), the median
+    gap between the true depth of a link and its depth in the model went from +0.37 to +0.04
+    mm on the bottle (max +0.87 -> +0.52), -0.04 -> -0.02 on the box, +0.08 -> +0.11 on the
+    stapler. None: the plane alone.
     (Hand-written: a moving-least-squares surface in a library such as Open3D or PCL would do
     this, and neither is a dependency here.)
 
@@ -246,6 +257,10 @@ def densify_surface(
         points: ``(N, 3)`` cloud, N >= ``neighbours``.
         spacing: the cloud's point spacing (its voxel size), m.
         subdivisions: splats per side, odd (1: only the projection, no new points).
+        neighbours: the points that define each point's plane, flatness and edge test.
+        planarity: largest share of the neighbours' variance off their plane for a flat point.
+        curvature_neighbours: points of the quadric fit (>= 6; at most the cloud's), or None:
+            project on the plane.
 
     Returns:
         ``(M, 3)`` points, ``N <= M <= N subdivisions^2``.
@@ -268,7 +283,15 @@ def densify_surface(
         raise InvalidArgumentError(
             f"spacing must be > 0 m (the cloud's voxel size), got {spacing!r}"
         )
-    _, index = cKDTree(pts).query(pts, k=neighbours)
+    if curvature_neighbours is not None and not (
+        isinstance(curvature_neighbours, int) and curvature_neighbours >= 6
+    ):
+        raise InvalidArgumentError(
+            f"curvature_neighbours must be None or an int >= 6 (the quadric has 6 "
+            f"coefficients), got {curvature_neighbours!r}"
+        )
+    tree = cKDTree(pts)
+    _, index = tree.query(pts, k=neighbours)
     near = pts[index]  # (N, k, 3), the point itself first
     mean = near.mean(axis=1)
     centred = near - mean[:, None]
@@ -279,6 +302,19 @@ def densify_surface(
     base = pts - np.where(flat, offset, 0.0)[:, None] * normal  # (N, 3) projected onto the plane
     steps = (np.arange(subdivisions) - (subdivisions - 1) / 2.0) * (spacing / subdivisions)
     step_u, step_v = (g.ravel() for g in np.meshgrid(steps, steps))  # (S,)
+    lift = np.zeros((len(pts), len(step_u)))  # (N, S) heights of the splats over the plane
+    if curvature_neighbours is not None:
+        # quadric height field over the point's plane, in plane coordinates about the point
+        _, index_q = tree.query(pts, k=min(curvature_neighbours, len(pts)))
+        rel_q = pts[index_q] - pts[:, None]  # (N, q, 3)
+        u, v, h = (np.einsum("nki,ni->nk", rel_q, a) for a in (axis_u, axis_v, normal))
+        basis = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=2)  # (N, q, 6)
+        gram = np.einsum("nki,nkj->nij", basis, basis) + 1e-15 * np.eye(6)
+        coef = np.linalg.solve(gram, np.einsum("nki,nk->ni", basis, h)[..., None])[..., 0]
+        at_splats = np.stack([np.ones_like(step_u), step_u, step_v, step_u * step_u,
+                              step_u * step_v, step_v * step_v], axis=1)  # (S, 6)  # fmt: skip
+        base = np.where(flat[:, None], pts, base)  # splats are placed from the point itself
+        lift = np.where(flat[:, None], coef @ at_splats.T, 0.0)
     # neighbours in plane coordinates relative to each splat, (N, S, k)
     rel = near - base[:, None]  # (N, k, 3)
     du = np.einsum("nki,ni->nk", rel, axis_u)[:, None, :] - step_u[None, :, None]
@@ -289,7 +325,7 @@ def densify_surface(
     centre = (step_u == 0.0) & (step_v == 0.0)  # (S,)
     keep = centre[None, :] | (inside & flat[:, None])
     splat = step_u[None, :, None] * axis_u[:, None] + step_v[None, :, None] * axis_v[:, None]
-    return (base[:, None] + splat)[keep]
+    return (base[:, None] + splat + lift[..., None] * normal[:, None])[keep]
 
 
 class DepthScanner:

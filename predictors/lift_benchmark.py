@@ -5,9 +5,10 @@ reference, the object's physics hidden and fixed per seed, :mod:`kopt_gym.envs.l
 For each of the 12 splits, every condition is fitted on 11 lifts and predicts the 12th open loop
 over its 15 s from the tracked frames 0-1 and the recorded finger-link poses ``(T, K, 7)``; the
 object model every condition sees is the test lift's own pre-grasp scan (never the true shape),
-densified on its local planes (:func:`kopt_gym.scanner.densify_surface`: between the 5 mm voxels'
-points a 9 mm link would sink up to ~1.5 mm unseen); the optimiser keeps 1 mm of link
-penetration, the sink of the squeezing hand (``KinematicConfig.allowance``).
+densified on its local surface patches, planes fitted to 12 neighbours bent by quadrics fitted
+to 30 (:func:`kopt_gym.scanner.densify_surface`: between the 5 mm voxels' points a 9 mm link
+would sink up to ~1.5 mm unseen, and a plane cuts inside a curved face); the optimiser keeps 1
+mm of link penetration, the sink of the squeezing hand (``KinematicConfig.allowance``).
 
 Conditions:
 
@@ -127,12 +128,15 @@ class LiftBenchConfig:
     kde: KDEConfig = KDEConfig(collision_output="carried", residual_scales=(0.0, 0.5, 1.0))
     contact_margin: float = 0.003  # m, checker: a link sphere this near the cloud touches it
     # The object model of the checker and the optimiser: the scan densified and denoised on
-    # its local planes (kopt_gym.scanner.densify_surface, splats per side; 1: the scan's points
+    # its local patches (kopt_gym.scanner.densify_surface, splats per side; 1: the scan's points
     # as captured), its voxel size the scan's (MultiContactLift-v0's scan_voxel default).
     # Between the 5 mm voxels' points a 9 mm link sinks up to ~1.5 mm unseen (3 mm at worst),
     # and the points carry the depth noise (1.2 mm).
     surface_subdivisions: int = 3
     surface_spacing: float = 0.005
+    # the points of each point's quadric fit, placing the splats on curved faces (the bottle's
+    # side) instead of inside them; 0: on the plane of its 12 neighbours alone
+    surface_curvature_neighbours: int = 30
     # m: a squeezing hand sinks ~1 mm into the object it holds (MuJoCo's soft contacts: the true
     # poses of the recorded lifts reach 0.89-1.05 mm); the optimiser keeps that much and removes
     # only what lies deeper (KinematicConfig.allowance), instead of pushing a squeezed object out
@@ -158,6 +162,11 @@ class LiftBenchConfig:
             raise InvalidArgumentError(
                 f"surface_subdivisions must be an odd int >= 1 (1: the scan as captured), got "
                 f"{self.surface_subdivisions!r}"
+            )
+        curv = self.surface_curvature_neighbours
+        if not (isinstance(curv, int) and (curv == 0 or curv >= 6)):
+            raise InvalidArgumentError(
+                f"surface_curvature_neighbours must be 0 (planes) or an int >= 6, got {curv!r}"
             )
         for name in ("optimizer_allowance", "optimizer_tolerance", "surface_spacing"):
             value = getattr(self, name)
@@ -607,11 +616,14 @@ def plot_error_curves(results: dict[str, dict[str, Any]], path) -> Any:
 
 def surface_points(episode: LiftEpisode, config: LiftBenchConfig) -> np.ndarray:
     """The object model ``(M, 3)`` (object frame, m) built from a lift's pre-grasp scan: the
-    scanned points densified on their local planes (``config.surface_subdivisions``)."""
+    scanned points densified on their local surface patches (``config.surface_subdivisions``,
+    ``config.surface_curvature_neighbours``)."""
     points = episode.scan.points
     if config.surface_subdivisions == 1:
         return points
-    return densify_surface(points, config.surface_spacing, config.surface_subdivisions)
+    curvature = config.surface_curvature_neighbours or None
+    return densify_surface(points, config.surface_spacing, config.surface_subdivisions,
+                           curvature_neighbours=curvature)  # fmt: skip
 
 
 def _checker_and_links(test: LiftEpisode, config: LiftBenchConfig):

@@ -213,7 +213,8 @@ def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
         kwargs["objects"] = tuple(args.objects)
     if args.conditions:
         kwargs["conditions"] = tuple(args.conditions)
-    for name in ("surface_subdivisions", "optimizer_allowance", "optimizer_tolerance"):
+    for name in ("surface_subdivisions", "surface_curvature_neighbours", "optimizer_allowance",
+                 "optimizer_tolerance"):  # fmt: skip
         if getattr(args, name) is not None:
             kwargs[name] = getattr(args, name)
     # The KDE's own bandwidth selection (held-out rollouts of training lifts) is opt-in: it
@@ -316,6 +317,11 @@ def main(argv: list[str] | None = None) -> dict:
         "--surface-subdivisions", type=int, default=None,
         help="the object model: splats per side laid on the scan's local planes (odd; default "
              "3; 1: the scanned points as captured, as before Dec 17)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--surface-curvature-neighbours", type=int, default=None,
+        help="points of the quadric each point's splats are laid on (default 30; 0: the plane "
+             "of its 12 neighbours alone, the model before the quadric)",
     )  # fmt: skip
     parser.add_argument(
         "--optimizer-allowance", type=float, default=None,

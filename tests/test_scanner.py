@@ -166,6 +166,30 @@ def test_densify_surface_fills_and_denoises_a_face_without_growing_past_its_edge
         densify_surface(points, 0.0)
 
 
+def test_densify_surface_follows_a_curved_face_where_a_plane_cuts_inside_it():
+    """A 3 cm cylinder (the bottle's side) sampled every 5 mm with 0.6 mm radial noise:
+    projected onto the neighbours' planes the model lies inside the true surface (a third of the
+    sagitta across the neighbours, ~0.4 mm), so a link sinks that much deeper than the model
+    says; on the fitted quadric it lies on the surface to within 0.1 mm (median)."""
+    rng = np.random.default_rng(1)
+    radius = 0.03
+    angle, z = np.meshgrid(np.arange(0.0, np.pi, 0.005 / radius), np.arange(0.0, 0.2, 0.005))
+    angle = angle.ravel() + rng.uniform(-0.001, 0.001, angle.size) / radius
+    z = z.ravel() + rng.uniform(-0.001, 0.001, z.size)
+    r = radius + rng.normal(0.0, 0.0006, angle.size)
+    points = np.c_[r * np.cos(angle), r * np.sin(angle), z]
+
+    def radial_error(cloud):  # median distance outside the true cylinder, m (< 0: inside)
+        inner = (cloud[:, 2] > 0.015) & (cloud[:, 2] < 0.185)  # away from the cut edges
+        inner &= np.abs(np.arctan2(cloud[:, 1], cloud[:, 0]) - np.pi / 2) < 1.2
+        return float(np.median(np.hypot(cloud[inner, 0], cloud[inner, 1]) - radius))
+
+    assert radial_error(densify_surface(points, 0.005, curvature_neighbours=None)) < -0.00025
+    assert abs(radial_error(densify_surface(points, 0.005))) < 0.0001
+    with pytest.raises(InvalidArgumentError, match="curvature_neighbours"):
+        densify_surface(points, 0.005, curvature_neighbours=5)
+
+
 def test_bad_arguments_are_rejected(scene):
     model, data = scene
     with pytest.raises(InvalidArgumentError, match="fovy"):
