@@ -72,9 +72,9 @@ def _split_job(lifts: ObjectLifts, index: int, config: LiftBenchConfig) -> dict:
     return to_jsonable(run_split(lifts, index, config, learned=learned_predictors))
 
 
-def _lag_job(lifts: ObjectLifts, config: LiftBenchConfig) -> list:
+def _lag_job(lifts: ObjectLifts, config: LiftBenchConfig) -> tuple[list, list[str]]:
     lines: list[str] = []
-    return to_jsonable(lag_sweep(lifts.name, config, log=lines.append, lifts=lifts))
+    return to_jsonable(lag_sweep(lifts.name, config, log=lines.append, lifts=lifts)), lines
 
 
 class _InlineExecutor:
@@ -154,7 +154,7 @@ def run_objects(todo: list[str], config: LiftBenchConfig, workers: int, out: Pat
                         needed = _train_lifts(missing, config)
                     if obj not in lags:
                         needed |= _train_lifts(config.split_indices[: config.lag_splits], config)
-                    keys = physics_keys(config, missing)
+                    keys = physics_keys(config, missing) if missing else []
                     for i in sorted(needed):
                         submit(("clean", obj, i), clean_lift, value.episodes[i], config)
                     for k in keys:
@@ -173,13 +173,14 @@ def run_objects(todo: list[str], config: LiftBenchConfig, workers: int, out: Pat
                     tqdm.write(split_line(obj, value))
                     bar.update()
                 elif kind == "lag":
-                    lags[obj] = value
-                    _save_json(out / f"{obj}_lag.json", {"config": key, "result": value})
+                    lags[obj], lines = value
+                    for line in lines:
+                        tqdm.write(line)
+                    _save_json(out / f"{obj}_lag.json", {"config": key, "result": lags[obj]})
                 if kind in ("clean", "physics"):
                     waiting[obj] -= 1
-                if kind == "collect" and waiting[obj] == 0 or kind in ("clean", "physics") and (
-                        waiting[obj] == 0):  # fmt: skip
-                    start_splits(obj)
+                if kind in ("collect", "clean", "physics") and waiting[obj] == 0:
+                    start_splits(obj)  # everything its splits need is there
     except BaseException:
         executor.shutdown(cancel_futures=True)
         raise
