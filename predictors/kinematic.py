@@ -485,6 +485,9 @@ class KinematicOptimizer:
         self.config = config
         self.links = links
         self._capsules = None if links is None else _capsule_chains(links)
+        # (L,) the capsules' radii reduced by the allowance, as the spheres' below
+        self._capsule_radius = None if self._capsules is None else np.maximum(
+            self._capsules.radius - config.allowance, 0.0)  # fmt: skip
         self._rng = _rng(rng)
 
         points = np.array(checker.surface.points, dtype=np.float64)  # (K, 3) body frame
@@ -609,7 +612,7 @@ class KinematicOptimizer:
         axis = end - start
         length = np.linalg.norm(axis, axis=1)  # (L,)
         unit = axis / length[:, None]
-        radius = np.maximum(caps.radius - self.config.allowance, 0.0)  # (L,)
+        radius = self._capsule_radius  # (L,)
         rel_sq = self._sq_points[:, None] - 2.0 * self._points @ start.T + np.einsum(
             "li,li->l", start, start)  # (K, L) |p - a|^2  # fmt: skip
         along = self._points @ unit.T - np.einsum("li,li->l", start, unit)  # (K, L)
@@ -710,7 +713,7 @@ class KinematicOptimizer:
         axis = end - start
         length = np.linalg.norm(axis, axis=1)  # (L,)
         unit = axis / length[:, None]
-        radius = np.maximum(capsules.radius - self.config.allowance, 0.0)  # (L,)
+        radius = self._capsule_radius  # (L,)
         if near is None:
             pair_link, pair_point = (a.ravel() for a in np.indices((len(start), len(self._points))))
         else:
