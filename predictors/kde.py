@@ -87,7 +87,7 @@ from kopt_gym.dataset import Trajectory, TrajectoryDataset
 from kopt_gym.envs.push import TABLE_HEIGHT, make_push_checker
 from kopt_gym.errors import CheckpointError, InvalidArgumentError
 from kopt_gym.io import to_jsonable
-from predictors.base import MotionPredictor, as_trajectories
+from predictors.base import MotionPredictor, as_link_poses, as_trajectories
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 from predictors.pso import PSOConfig, minimize
 
@@ -241,6 +241,12 @@ class KDEConfig:
             raise InvalidArgumentError(
                 'residual_scale(s) scale the carried residual: set collision_output="carried" '
                 "or leave residual_scale=1.0, residual_scales=None"
+            )
+        quaternion_output = self.frame == "object" and self.change == "quaternion"
+        if quaternion_output and (self.residual_scale != 1.0 or self.residual_scales is not None):
+            raise InvalidArgumentError(
+                "residual_scale(s) need a rotation-vector output: a quaternion does not scale "
+                '(0 is no rotation at all); set change="rotvec" or frame="heading"'
             )
         if self.bandwidth_scale is not None and not self.bandwidth_scale > 0:
             raise InvalidArgumentError("bandwidth_scale must be > 0 (or None to choose it)")
@@ -407,13 +413,20 @@ class MotionFeatures:
 
     def apply(self, cur: np.ndarray, feature: np.ndarray) -> np.ndarray:
         """The next pose ``(7,)`` from the current one ``(7,)`` and an output feature."""
+        return self.apply_many(cur[None], feature[None])[0]
+
+    def apply_many(self, cur: np.ndarray, feature: np.ndarray) -> np.ndarray:
+        """:meth:`apply` of ``(N, 7)`` poses and ``(N, 7 | 6)`` output features at once."""
         if self.frame == "heading":
-            frame = self._frame(cur[None])[1][0]
-            quat = geometry.quat_multiply(geometry.rotvec_to_quat(frame @ feature[:3]), cur[:4])
-            return np.concatenate([quat / np.linalg.norm(quat), cur[4:] + frame @ feature[3:]])
+            frame = self._frame(cur)[1]  # (N, 3, 3)
+            turn = (frame @ feature[:, :3, None])[..., 0]  # stacked: as frame @ v per row
+            quat = geometry.quat_multiply(geometry.rotvec_to_quat(turn), cur[:, :4])
+            move = (frame @ feature[:, 3:, None])[..., 0]
+            norm = np.linalg.norm(quat, axis=1, keepdims=True)
+            return np.concatenate([quat / norm, cur[:, 4:] + move], axis=1)
         if self.change == "quaternion":
             change = np.array(feature, dtype=float)
-            change[:4] /= np.linalg.norm(change[:4])
+            change[:, :4] /= np.linalg.norm(change[:, :4], axis=1, keepdims=True)
         else:
             change = geometry.vector_to_change(feature)
         return geometry.compose(cur, change)
@@ -519,19 +532,26 @@ class ConditionalKDE:
 
     def log_weights(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Indices of the samples used and their log input-kernel weights (eq. 6 terms)."""
-        z = np.asarray(x, float) / self.h_in
+        index, log_w = self.log_weights_many(np.asarray(x, float)[None])
+        return index[0], log_w[0]
+
+    def log_weights_many(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`log_weights` of ``(B, d_in)`` inputs at once: ``(B, k)`` indices and log
+        weights."""
+        z = np.asarray(x, float) / self.h_in  # (B, d_in)
         if self.neighbours is None:
-            index = np.arange(len(self.inputs))
-            sq = np.sum((self._scaled_inputs - z) ** 2, axis=1)
+            index = np.broadcast_to(np.arange(len(self.inputs)), (len(z), len(self.inputs)))
+            diff = self._scaled_inputs[None] - z[:, None]
+            sq = np.sum(diff**2, axis=2)
         elif self._brute:
             # In more than ~8 dimensions a KD-tree visits most leaves; one pass is faster.
-            diff = self._scaled_inputs - z
-            all_sq = np.einsum("nd,nd->n", diff, diff)
-            index = np.argpartition(all_sq, self.neighbours - 1)[: self.neighbours]
-            sq = all_sq[index]
+            diff = self._scaled_inputs[None] - z[:, None]  # (B, n, d_in)
+            all_sq = np.einsum("bnd,bnd->bn", diff, diff)
+            index = np.argpartition(all_sq, self.neighbours - 1, axis=1)[:, : self.neighbours]
+            sq = np.take_along_axis(all_sq, index, axis=1)
         else:
             dist, index = self._tree.query(z, k=self.neighbours)
-            index, sq = np.atleast_1d(index), np.atleast_1d(dist) ** 2
+            index, sq = index.reshape(len(z), -1), dist.reshape(len(z), -1) ** 2
         return index, -0.5 * sq
 
     def log_density(self, y: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -564,28 +584,39 @@ class ConditionalKDE:
         once (fixed-point iteration ``y <- sum_i w_i K_i(y) y_i / sum_i w_i K_i(y)``) and the
         end point of highest density wins.
         """
-        index, log_w = self.log_weights(x)
-        points = self._scaled_outputs[index]  # (k, d) in bandwidth units
-        sq_points = np.einsum("kd,kd->k", points, points)
-        order = np.argsort(log_w)[::-1][: min(starts, len(index))]
-        y = points[order].copy()  # (S, d)
+        return self.mean_shift_many(np.asarray(x, float)[None], starts, iterations)[0]
+
+    def mean_shift_many(self, x: np.ndarray, starts: int = 8, iterations: int = 20) -> np.ndarray:
+        """:meth:`mean_shift` of ``(B, d_in)`` inputs at once -> ``(B, d_out)``: one array pass
+        per iteration for every input still moving, each stopping where :meth:`mean_shift`
+        alone would (the stacked products equal the per-input ones bit for bit)."""
+        index, log_w = self.log_weights_many(x)  # (B, k)
+        points = self._scaled_outputs[index]  # (B, k, d) in bandwidth units
+        points_t = points.transpose(0, 2, 1)  # (B, d, k)
+        sq_points = np.einsum("bkd,bkd->bk", points, points)
+        order = np.argsort(log_w, axis=1)[:, ::-1][:, : min(starts, index.shape[1])]
+        y = np.take_along_axis(points, order[..., None], axis=1)  # (B, S, d)
+        moving = np.arange(len(y))
         self.mean_shift_iterations = 0
         for _ in range(iterations):
             self.mean_shift_iterations += 1
             # log w_i - |y - y_i|^2 / 2, up to a per-row constant
-            logit = log_w[None, :] + y @ points.T - 0.5 * sq_points[None, :]
-            logit -= logit.max(axis=1, keepdims=True)
+            logit = (log_w[moving, None, :] + y[moving] @ points_t[moving]
+                     - 0.5 * sq_points[moving, None, :])  # fmt: skip
+            logit -= logit.max(axis=2, keepdims=True)
             weight = np.exp(logit)
-            y_new = (weight @ points) / weight.sum(axis=1, keepdims=True)
-            shift = np.max(np.abs(y_new - y))
-            y = y_new
-            if shift < 1e-2:  # a hundredth of a bandwidth
+            y_new = (weight @ points[moving]) / weight.sum(axis=2, keepdims=True)
+            shift = np.abs(y_new - y[moving]).max(axis=(1, 2))
+            y[moving] = y_new
+            moving = moving[shift >= 1e-2]  # a hundredth of a bandwidth
+            if not moving.size:
                 break
-        sq = np.einsum("sd,sd->s", y, y)[:, None] + sq_points[None, :] - 2.0 * y @ points.T
-        logit = log_w[None, :] - 0.5 * sq
-        peak = logit.max(axis=1)
-        density = peak + np.log(np.exp(logit - peak[:, None]).sum(axis=1))
-        return y[int(np.argmax(density))] * self.h_out
+        sq = (np.einsum("bsd,bsd->bs", y, y)[..., None] + sq_points[:, None, :]
+              - 2.0 * y @ points_t)  # fmt: skip
+        logit = log_w[:, None, :] - 0.5 * sq
+        peak = logit.max(axis=2)
+        density = peak + np.log(np.exp(logit - peak[..., None]).sum(axis=2))  # (B, S)
+        return y[np.arange(len(y)), np.argmax(density, axis=1)] * self.h_out
 
 
 # ---------------------------------------------------------------------------- predictor
@@ -747,6 +778,16 @@ class KDEPredictor(MotionPredictor):
         centres = np.concatenate([self._centres(links), self._centres(links_next)], axis=1)
         return self.checker.touching(poses, centres, self._sphere_radii).any(axis=1)
 
+    def _touching_step(self, cur: np.ndarray, links: np.ndarray, links_next: np.ndarray):
+        """(B,) bool: a link sphere touches the object at pose ``cur`` ``(B, 7)``, now or after
+        the links' move from ``links`` to ``links_next`` ``(B, K, 7)`` (the per-step switch: the
+        checker's touching() without its per-call validation)."""
+        rot = geometry.quat_to_matrix(cur[:, :4])  # (B, 3, 3)
+        centres = np.concatenate([self._centres(links), self._centres(links_next)], axis=1)
+        body = (centres - cur[:, None, 4:]) @ rot  # R^T (c - p), (B, 2 M, 3)
+        nearest = self.checker.surface_tree.query(body.reshape(-1, 3))[0].reshape(len(cur), -1)
+        return np.any(nearest < self._contact_distance, axis=1)
+
     def _carried(self, poses: np.ndarray, links: np.ndarray, links_next: np.ndarray):
         """``(N, 7)`` object poses ``poses`` moved by the best rigid motion of the link sphere
         centres from ``links`` to ``links_next`` ``(N, K, 7)`` (``collision_output="carried"``'s
@@ -818,9 +859,8 @@ class KDEPredictor(MotionPredictor):
         for fit, segments in folds:
             self._build(self._pairs([trajectories[i] for i in fit], [labels[i] for i in fit]),
                         scales)  # fmt: skip
-            for a in errors:
-                self.residual_scale = a
-                errors[a] += self.segment_error(segments)
+            for a, fold_errors in self.segment_errors(segments, errors).items():
+                errors[a] += fold_errors
         mean = {a: float(np.mean(e)) for a, e in errors.items()}
         self.residual_scale = min(mean, key=mean.get)
         rollout = {f"{a:g}": e for a, e in mean.items()}
@@ -889,17 +929,98 @@ class KDEPredictor(MotionPredictor):
 
     def segment_error(self, segments) -> list[float]:
         """Eq. (10) errors of open-loop predictions of segments of :meth:`validation_folds`."""
+        return self.segment_errors(segments, (self.residual_scale,))[self.residual_scale]
+
+    def segment_errors(self, segments, residual_scales) -> dict[float, list[float]]:
+        """:meth:`segment_error` with each of ``residual_scales`` as :attr:`residual_scale`.
+
+        Without an optimiser and with the mean-shift argmax every segment and scale is rolled
+        out at once (:meth:`_open_loop_many`: the same predictions as :meth:`reset` and
+        :meth:`predict` one by one, in one array pass per frame); otherwise one by one.
+        """
         from kopt_gym.metrics import pose_l1_error
 
-        errors = []
-        for history, finger, reference in segments:
-            self.reset(history, finger[:2])
-            predicted = np.empty_like(reference)
-            predicted[:2] = reference[:2]
-            for t in range(2, len(reference)):
-                predicted[t] = self.predict(finger[t])
-            errors.append(float(pose_l1_error(reference, predicted)))
+        scales = tuple(float(a) for a in residual_scales)
+        errors: dict[float, list[float]] = {a: [] for a in scales}
+        if self.optimizer is not None or self.config.argmax != "mean_shift":
+            kept = self.residual_scale
+            for a in scales:
+                self.residual_scale = a
+                for history, finger, reference in segments:
+                    predicted = np.empty_like(reference)
+                    predicted[:2] = reference[:2]
+                    self.reset(history, finger[:2])
+                    for t in range(2, len(reference)):
+                        predicted[t] = self.predict(finger[t])
+                    errors[a].append(float(pose_l1_error(reference, predicted)))
+            self.residual_scale = kept
+            return errors
+        runs = [(a, seg) for a in scales for seg in segments]
+        by_length: dict[int, list[int]] = {}
+        for i, (_, (_, _, reference)) in enumerate(runs):
+            by_length.setdefault(len(reference), []).append(i)
+        per_run: list[float] = [0.0] * len(runs)
+        for members in by_length.values():
+            predicted = self._open_loop_many(
+                [runs[i][1][0] for i in members],
+                [runs[i][1][1] for i in members],
+                np.array([runs[i][0] for i in members]),
+            )
+            for i, pred in zip(members, predicted, strict=True):
+                reference = runs[i][1][2]
+                pred[:2] = reference[:2]
+                per_run[i] = float(pose_l1_error(reference, pred))
+        for (a, _), error in zip(runs, per_run, strict=True):
+            errors[a].append(error)
         return errors
+
+    def _open_loop_many(self, histories, fingers, residual_scales: np.ndarray) -> np.ndarray:
+        """B open-loop predictions at once, each as :meth:`reset` ``(histories[b],
+        fingers[b][:2])`` then :meth:`predict` of every later frame, with ``residual_scales[b]``
+        as :attr:`residual_scale` (no optimiser; mean-shift argmax).
+
+        Args:
+            histories: B ``(H_b, 7)`` object poses, the last the second frame of the rollout.
+            fingers: B finger poses ``(L, 7)`` or link poses ``(L, K, 7)``, one length L.
+            residual_scales: ``(B,)``.
+
+        Returns:
+            ``(B, L, 7)`` predicted poses; rows 0 and 1 of each are left unset.
+        """
+        self._require_fitted()
+        k = self.features.window
+        starts, links = [], []
+        for history, finger in zip(histories, fingers, strict=True):
+            start, _ = self._check_start(history, finger[:2])
+            pad = max(0, k + 1 - len(start))  # as reset: the object rested before
+            starts.append(np.concatenate([np.repeat(start[:1], pad, axis=0), start[-(k + 1) :]]))
+            links.append(as_link_poses(finger, "finger", frames="T", n_links=self.n_links))
+        history = np.stack(starts)  # (B, k + 1, 7): frames t-k-1 .. t-1
+        links = np.stack(links)  # (B, L, K, 7)
+        n, length = links.shape[:2]
+        carried = self.config.collision_output == "carried"
+        cfg = self.config
+        out = np.empty((n, length, 7))
+        for t in range(2, length):
+            cur, earlier = history[:, -1], history[:, 0]
+            now, nxt = links[:, t - 1], links[:, t]
+            free, coll = self.features.inputs(earlier, cur, now[..., 4:], nxt[..., 4:])
+            touching = self._touching_step(cur, now, nxt)
+            feature = np.zeros((n, self.features.sizes["output"]))
+            # a carried residual scaled by 0 needs no density maximum
+            rest = touching & ~(carried & (residual_scales == 0.0))
+            for model, x, rows in ((self.free, free, ~touching), (self.collision, coll, rest)):
+                if rows.any():
+                    feature[rows] = model.mean_shift_many(x[rows], cfg.mean_shift_starts,
+                                                          cfg.mean_shift_iterations)  # fmt: skip
+            base = cur
+            if carried and touching.any():
+                base = cur.copy()
+                base[touching] = self._carried(cur[touching], now[touching], nxt[touching])
+                feature[touching] *= residual_scales[touching, None]
+            out[:, t] = self.features.apply_many(base, feature)
+            history = np.concatenate([history[:, 1:], out[:, t, None]], axis=1)
+        return out
 
     def _select_bandwidths(self, trajectories: list[Trajectory], labels) -> dict[str, float]:
         """Velocity window and bandwidth scales by open-loop rollouts of held-out training
@@ -991,13 +1112,7 @@ class KDEPredictor(MotionPredictor):
         cur, earlier = self._history[-1], self._history[-1 - k]
         free, coll = self.features.inputs(earlier[None], cur[None], self._links[None, :, 4:],
                                           links_next[None, :, 4:])  # fmt: skip
-        rot = geometry.quat_to_matrix(cur[:4])
-        centres = np.concatenate([self._centres(self._links), self._centres(links_next)])
-        body = (centres - cur[4:]) @ rot  # R^T (c - p), (2 M, 3): every sphere now and next
-        # the nearest surface point to each sphere centre, as the checker's touching() without
-        # its per-call validation (one pose per step)
-        nearest = self.checker.surface_tree.query(body)[0]
-        touching = bool(np.any(nearest < self._contact_distance))
+        touching = bool(self._touching_step(cur[None], self._links[None], links_next[None])[0])
         model, x = (self.collision, coll[0]) if touching else (self.free, free[0])
         self.last_model = "collision" if touching else "free"
         if self.config.argmax == "pso":

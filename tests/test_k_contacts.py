@@ -17,6 +17,7 @@ from kopt_gym.collision import CollisionChecker, LinkSpheres, SurfacePoints
 from kopt_gym.dataset import Trajectory
 from kopt_gym.envs.push import TABLE_HEIGHT, make_push_checker
 from kopt_gym.errors import CheckpointError, InvalidArgumentError
+from kopt_gym.metrics import pose_l1_error
 from predictors.base import as_link_poses
 from predictors.kde import KDEConfig, KDEPredictor
 from predictors.kinematic import KinematicConfig, KinematicOptimizer
@@ -417,11 +418,68 @@ def test_residual_scale_is_chosen_on_held_out_lifts_and_saved(box_checker, lifts
         ({"collision_output": "carried", "residual_scale": -0.1}, "residual_scale"),
         ({"collision_output": "carried", "residual_scales": ()}, "residual_scales"),
         ({"collision_output": "carried", "residual_scales": (0.0, np.nan)}, "residual_scale"),
+        (
+            {
+                "collision_output": "carried",
+                "frame": "object",
+                "change": "quaternion",
+                "residual_scales": (0.0, 1.0),
+            },
+            "rotation-vector",
+        ),  # fmt: skip
     ],
 )
 def test_bad_residual_scales_raise(changes, match):
     with pytest.raises(InvalidArgumentError, match=match):
         KDEConfig(**changes)
+
+
+def _one_by_one(kde: KDEPredictor, segments) -> list[float]:
+    """Eq. (10) errors of the segments rolled out by reset and predict, one at a time."""
+    errors = []
+    for history, finger, reference in segments:
+        kde.reset(history, finger[:2])
+        predicted = reference.copy()
+        for t in range(2, len(reference)):
+            predicted[t] = kde.predict(finger[t])
+        errors.append(float(pose_l1_error(reference, predicted)))
+    return errors
+
+
+@pytest.mark.parametrize(
+    "features",
+    [{}, {"frame": "object"}, {"frame": "object", "change": "quaternion", "velocity_window": 1}],
+)
+def test_held_out_segments_rolled_out_at_once_equal_one_by_one(box_checker, lifts, pushes,
+                                                               features):  # fmt: skip
+    """The selections roll their held-out segments out all at once: the errors are those of
+    reset and predict one segment at a time (bit for bit in the default heading frame; to
+    rounding where scipy composes the body-frame changes of many rows), for three links with
+    the carried output at three residual scales (0 skips the density maximum; the quaternion
+    output has no residual scale) and for one push finger."""
+    carried = {"collision_output": "carried"} if features.get("change") != "quaternion" else {}
+    lift = KDEPredictor(
+        "box", KDEConfig(**FIXED, velocity_windows=None, selection_horizon=40, **carried,
+                         **features),
+        checker=box_checker, links=LinkSpheres(SPHERES),
+    ).fit(lifts[:4])  # fmt: skip
+    push = KDEPredictor("polyflap", KDEConfig(**FIXED, selection_horizon=50, **features))
+    push.fit(pushes[:5])
+    lift_scales = (0.0, 0.5, 1.0) if carried else (1.0,)
+    for kde, tracks, scales in ((lift, lifts, lift_scales), (push, pushes, (1.0,))):
+        segments = [seg for _, held in kde.validation_folds(tracks) for seg in held]
+        segments.append(segments[0][:1] + tuple(a[:17] for a in segments[0][1:]))  # shorter
+        assert len({len(s[2]) for s in segments}) == 2 and len(segments) >= 3
+        batched = kde.segment_errors(segments, scales)
+        assert set(batched) == set(scales)
+        for a in scales:
+            kde.residual_scale = a
+            one_by_one = _one_by_one(kde, segments)
+            if not features:  # the default heading frame: the same operations row by row
+                assert batched[a] == one_by_one
+            np.testing.assert_allclose(batched[a], one_by_one, rtol=1e-9, atol=1e-9)
+        assert len(set(batched[scales[0]])) > 1  # the segments differ
+    assert batched[1.0] == push.segment_error(segments)
 
 
 def test_bandwidth_selection_sweeps_a_block_per_link(box_checker):
