@@ -743,8 +743,12 @@ class KinematicOptimizer:
             for i, a, b in groups:
                 _matmul(features[a:b], coef_d[:, i].T, gap[a:b])
                 _matmul(features[a:b], coef_s[:, i].T, along[a:b])
-            foot = np.clip(along, 0.0, pair_length)  # nearest point of the segment
-            gap -= foot * (2.0 * along - foot)  # squared distance to the segment - r^2
+            foot = np.maximum(along, 0.0)  # nearest point of the segment (clip, in place)
+            np.minimum(foot, pair_length, out=foot)
+            along *= 2.0
+            along -= foot
+            along *= foot
+            gap -= along  # - foot (2 along - foot): squared distance to the segment - r^2
             hits = np.flatnonzero(gap < 0.0)
             if not hits.size:
                 return np.zeros(n)
