@@ -108,6 +108,7 @@ _SELECTION_LEAD = 5  # held-out rollouts start this many frames before the first
 _MAX_WINDOW = 8  # frames of history a selection segment starts with (the longest window)
 _MIN_GAIN = 0.02  # a block scale is changed only if the held-out error falls by 2 % or more
 _LINK_BLOCK = re.compile(r"finger(_motion)?_\d+")  # per-link blocks of K > 1 links
+_MAX_DIFF_ELEMENTS = 2**24  # floats of one batch's (b, n, d_in) differences without a tree
 
 
 @dataclasses.dataclass(frozen=True)
@@ -539,20 +540,27 @@ class ConditionalKDE:
         """:meth:`log_weights` of ``(B, d_in)`` inputs at once: ``(B, k)`` indices and log
         weights."""
         z = np.asarray(x, float) / self.h_in  # (B, d_in)
+        if self._tree is not None:
+            dist, index = self._tree.query(z, k=self.neighbours)
+            return index.reshape(len(z), -1), -0.5 * dist.reshape(len(z), -1) ** 2
+        # without a tree, (b, n, d_in) differences for b inputs at a time (~128 MB at most)
+        step = max(1, _MAX_DIFF_ELEMENTS // self._scaled_inputs.size)
+        parts = [self._brute_weights(z[i : i + step]) for i in range(0, len(z), step)]
+        if len(parts) == 1:
+            return parts[0]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    def _brute_weights(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`log_weights_many` of bandwidth-scaled inputs ``z`` ``(b, d_in)`` by one pass
+        over all samples (no tree)."""
+        diff = self._scaled_inputs[None] - z[:, None]  # (b, n, d_in)
         if self.neighbours is None:
             index = np.broadcast_to(np.arange(len(self.inputs)), (len(z), len(self.inputs)))
-            diff = self._scaled_inputs[None] - z[:, None]
-            sq = np.sum(diff**2, axis=2)
-        elif self._brute:
-            # In more than ~8 dimensions a KD-tree visits most leaves; one pass is faster.
-            diff = self._scaled_inputs[None] - z[:, None]  # (B, n, d_in)
-            all_sq = np.einsum("bnd,bnd->bn", diff, diff)
-            index = np.argpartition(all_sq, self.neighbours - 1, axis=1)[:, : self.neighbours]
-            sq = np.take_along_axis(all_sq, index, axis=1)
-        else:
-            dist, index = self._tree.query(z, k=self.neighbours)
-            index, sq = index.reshape(len(z), -1), dist.reshape(len(z), -1) ** 2
-        return index, -0.5 * sq
+            return index, -0.5 * np.sum(diff**2, axis=2)
+        # In more than ~8 dimensions a KD-tree visits most leaves; one pass is faster.
+        all_sq = np.einsum("bnd,bnd->bn", diff, diff)
+        index = np.argpartition(all_sq, self.neighbours - 1, axis=1)[:, : self.neighbours]
+        return index, -0.5 * np.take_along_axis(all_sq, index, axis=1)
 
     def log_density(self, y: np.ndarray, x: np.ndarray) -> np.ndarray:
         """Unnormalised ``log p(y | x)`` for ``(P, d_out)`` candidates ``y`` (eq. 7)."""

@@ -11,6 +11,7 @@ from kopt_gym.dataset import TrajectoryDataset
 from kopt_gym.errors import CheckpointError, InvalidArgumentError, NotFittedError
 from kopt_gym.geometry import align_quaternion_sign
 from kopt_gym.metrics import pose_l1_error
+from predictors import kde as kde_module
 from predictors.kde import BLOCKS, ConditionalKDE, KDEConfig, KDEPredictor, MotionFeatures
 from predictors.pso import PSOConfig
 
@@ -51,6 +52,21 @@ def test_truncated_kernel_sum_agrees_with_the_exact_one():
         assert truncated.argmax(np.array([x]), PSO, rng)[0] == pytest.approx(
             exact.argmax(np.array([x]), PSO, np.random.default_rng(0))[0], abs=0.03
         )
+
+
+@pytest.mark.parametrize("neighbours, d_in", [(None, 3), (16, 3), (16, 12)])
+def test_many_inputs_at_once_give_each_input_s_mean_shift(neighbours, d_in, monkeypatch):
+    """The batched maximum (the selections' rollouts) equals one input at a time, bit for bit,
+    for the exact sum, the tree and the brute-force neighbours, also in memory-bounded chunks."""
+    rng = np.random.default_rng(3)
+    kde = ConditionalKDE(rng.normal(size=(500, d_in)), rng.normal(size=(500, 2)),
+                         neighbours=neighbours)  # fmt: skip
+    x = rng.normal(size=(9, d_in))
+    one_by_one = np.stack([kde.mean_shift(row, 4, 20) for row in x])
+    np.testing.assert_array_equal(kde.mean_shift_many(x, 4, 20), one_by_one)
+    monkeypatch.setattr(kde_module, "_MAX_DIFF_ELEMENTS", 1)  # one input per chunk
+    np.testing.assert_array_equal(kde.mean_shift_many(x, 4, 20), one_by_one)
+    assert len(set(map(tuple, one_by_one))) > 1
 
 
 def test_bad_density_inputs_raise():
