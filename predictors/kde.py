@@ -867,7 +867,7 @@ class KDEPredictor(MotionPredictor):
         for fit, segments in folds:
             self._build(self._pairs([trajectories[i] for i in fit], [labels[i] for i in fit]),
                         scales)  # fmt: skip
-            for a, fold_errors in self.segment_errors(segments, errors).items():
+            for a, fold_errors in self.segment_errors(segments, tuple(errors)).items():
                 errors[a] += fold_errors
         mean = {a: float(np.mean(e)) for a, e in errors.items()}
         self.residual_scale = min(mean, key=mean.get)
