@@ -24,6 +24,8 @@ Conditions:
                     (``KDEConfig.collision_output="carried"``), the share of that residual it
                     applies (0, 0.5 or 1) chosen per split by held-out training lifts
 ``kde_object``      the same predicting the object's own change (the paper's output; ablation)
+``kde_object_opt``  ``kde_object`` + the optimiser as ``kde_opt``: the paper's method (not in
+                    the default run: 6-8 s more per split, past the 15 min budget on 2 cores)
 ``kde_opt``         + the kinematic optimiser (eq. 9) after every predicted step, height term
                     off (sec. IV: on for multi-finger contact the robot "loses" the object)
 ``kde_opt_height``  the same with the height term on (for comparison)
@@ -68,6 +70,7 @@ from predictors.rigid_grasp import RigidGraspPredictor
 
 __all__ = [
     "CONDITIONS",
+    "DEFAULT_CONDITIONS",
     "LEARNED",
     "OPTIMISED",
     "LiftBenchConfig",
@@ -97,9 +100,12 @@ CONDITIONS = (
     "kde_clean",
     "kde_clean_opt",
     "kde_object",
+    "kde_object_opt",
 )
-LEARNED = ("kde", "kde_opt", "kde_opt_height", "kde_clean", "kde_clean_opt", "kde_object")
-OPTIMISED = ("kde_opt", "kde_opt_height", "kde_clean_opt")
+DEFAULT_CONDITIONS = tuple(c for c in CONDITIONS if c != "kde_object_opt")
+LEARNED = ("kde", "kde_opt", "kde_opt_height", "kde_clean", "kde_clean_opt", "kde_object",
+           "kde_object_opt")  # fmt: skip
+OPTIMISED = ("kde_opt", "kde_opt_height", "kde_clean_opt", "kde_object_opt")
 PHYSICS = ("physics_default", "physics_tuned")
 METRICS = ("final_pos_mm", "final_rot_deg", "mean_err", "err_track", "lag_s", "penetration_mm")
 DT = 1 / 30
@@ -118,7 +124,7 @@ class LiftBenchConfig:
     episodes: int = 12
     seed: int = 0
     splits: tuple[int, ...] | None = None
-    conditions: tuple[str, ...] = CONDITIONS
+    conditions: tuple[str, ...] = DEFAULT_CONDITIONS
     physics_tune_trajectories: int = 2
     physics_tune_evals: int = 8
     lag_scales: tuple[float, ...] = (0.5, 1.0, 2.0)
@@ -517,7 +523,9 @@ def goals(results: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
                       f"(Wilcoxon p {tests['constant']['wilcoxon_p']:.2g}), rigid_grasp "
                       f"{refs['rigid_grasp']:.3f} (p {tests['rigid_grasp']['wilcoxon_p']:.2g})",
         })  # fmt: skip
-    for a, b in (("kde", "kde_opt"), ("kde_clean", "kde_clean_opt"), ("kde", "kde_clean_opt")):
+    pairs = (("kde", "kde_opt"), ("kde_clean", "kde_clean_opt"), ("kde", "kde_clean_opt"),
+             ("kde_object", "kde_object_opt"))  # fmt: skip
+    for a, b in pairs:
         rows = []
         for obj, result in results.items():
             if {a, b} <= set(result["conditions"]):
@@ -699,13 +707,17 @@ def learned_predictors(
         )
         out["kde_clean"] = kde_clean
         out["kde_clean_opt"] = kde_clean.with_optimizer(_optimizer(checker, links, config, False))
-    if "kde_object" in wanted:
-        out["kde_object"] = KDEPredictor(
+    if wanted & {"kde_object", "kde_object_opt"}:
+        kde_object = KDEPredictor(
             object_name,
             _fixed(kde, collision_output="object", residual_scale=1.0),
             checker=checker,
             links=links,
         ).fit(trajs, cleaned=labels)
+        out["kde_object"] = kde_object
+        if "kde_object_opt" in wanted:
+            optimizer = _optimizer(checker, links, config, False)
+            out["kde_object_opt"] = kde_object.with_optimizer(optimizer)
     return out
 
 

@@ -279,6 +279,7 @@ def tables(results: dict, config: LiftBenchConfig) -> str:
         pairs = [(a, b) for a, b in (("kde", "kde_opt"), ("kde_opt", "kde_opt_height"),
                                      ("kde", "kde_clean"), ("kde_clean", "kde_clean_opt"),
                                      ("kde", "kde_clean_opt"), ("kde_object", "kde"),
+                                     ("kde_object", "kde_object_opt"),
                                      ("rigid_grasp", "kde"), ("rigid_grasp", "kde_opt"),
                                      ("physics_tuned", "kde_opt"))
                  if a in result["conditions"] and b in result["conditions"]]  # fmt: skip
@@ -312,7 +313,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     parser.add_argument("--out", type=Path, default=Path("runs/bench_lift"))
     parser.add_argument("--objects", nargs="+", default=None)
-    parser.add_argument("--conditions", nargs="+", default=None, choices=CONDITIONS)
+    parser.add_argument(
+        "--conditions", nargs="+", default=None, choices=CONDITIONS,
+        help="default: all but kde_object_opt (the paper's object-frame output optimised: "
+             "6-8 s more per split)",
+    )  # fmt: skip
     parser.add_argument("--fresh", action="store_true", help="ignore saved per-object results")
     parser.add_argument(
         "--surface-subdivisions", type=int, default=None,

@@ -114,3 +114,43 @@ def test_the_scripts_parallel_jobs_give_the_same_numbers_and_resume(small_run, t
     again = bench_lift.run_objects(["box"], SMALL, 1, tmp_path, key, Bar())["box"]
     assert again["splits"][0]["conditions"]["kde"]["final_pos_mm"] == -1.0
     assert bench_lift._load(saved, {"test": 2}) is None  # made with another config: redone
+
+
+def test_the_papers_method_is_its_object_output_optimised_without_the_height_term():
+    """``kde_object_opt`` (on request) is ``kde_object``'s fitted densities with the optimiser
+    of ``kde_opt``: height term off, the allowance kept; ``kde_object`` itself stays raw."""
+    from kopt_gym.envs.lift.collect import collect_lifts
+    from predictors.kde import KDEConfig
+
+    episodes = collect_lifts("box", 3, seed=0, physics="hidden")
+    config = LiftBenchConfig(objects=("box",), episodes=3,
+                             kde=KDEConfig(collision_output="carried", residual_scale=0.5),
+                             conditions=("kde_object", "kde_object_opt"))  # fmt: skip
+    cache = {e.trajectory.seed: e.trajectory.tracked_object_pose for e in episodes}
+    out = learned_predictors("box", episodes[:2], episodes[2], config, {"kde_object_opt"}, cache)
+    raw, optimised = out["kde_object"], out["kde_object_opt"]
+    assert raw.optimizer is None
+    assert optimised.config.collision_output == "object"
+    assert optimised.collision is raw.collision and optimised.free is raw.free
+    kinematic = optimised.optimizer.config
+    assert not kinematic.height_term and kinematic.allowance == config.optimizer_allowance
+    assert "kde_object_opt" not in LiftBenchConfig().conditions  # not in the default run
+
+
+def test_the_goal_lines_test_the_papers_output_against_its_optimised_form():
+    """The optimisation goal is judged per object on paired splits, for our carried output
+    (kde -> kde_opt) and for the paper's (kde_object -> kde_object_opt) alike."""
+    errors = {"kde_object": [0.13, 0.12, 0.15, 0.11, 0.14, 0.10],
+              "kde_object_opt": [0.06, 0.07, 0.05, 0.08, 0.06, 0.07]}  # fmt: skip
+    splits = [{"conditions": {c: {"mean_err": v[i]} for c, v in errors.items()}} for i in range(6)]
+    result = {"conditions": {c: {"mean_err": float(np.median(v)), "final_pos_mm": 10.0,
+                                 "penetration_max_mm_all": 1.5} for c, v in errors.items()},
+              "splits": splits}  # fmt: skip
+    lines = {g["goal"]: g for g in goals({"box": result})}
+    line = lines["optimisation lowers the error: kde_object -> kde_object_opt (paired Wilcoxon, "
+                 "splits)"]  # fmt: skip
+    assert line["met"] and "lower in 100%" in line["detail"] and "p 0.031" in line["detail"]
+    worse = {"box": {**result, "splits": [{"conditions": {
+        "kde_object": s["conditions"]["kde_object_opt"],
+        "kde_object_opt": s["conditions"]["kde_object"]}} for s in splits]}}  # fmt: skip
+    assert not next(g for g in goals(worse) if "kde_object_opt" in g["goal"])["met"]
