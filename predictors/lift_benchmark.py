@@ -24,13 +24,14 @@ Conditions:
                     (``KDEConfig.collision_output="carried"``), the share of that residual it
                     applies (0, 0.5 or 1) chosen per split by held-out training lifts
 ``kde_object``      the same predicting the object's own change (the paper's output; ablation)
-``kde_object_opt``  ``kde_object`` + the optimiser as ``kde_opt``: the paper's method (not in
-                    the default run: 6-8 s more per split, past the 15 min budget on 2 cores)
 ``kde_opt``         + the kinematic optimiser (eq. 9) after every predicted step, height term
                     off (sec. IV: on for multi-finger contact the robot "loses" the object)
 ``kde_opt_height``  the same with the height term on (for comparison)
 ``kde_clean``       the KDE trained on tracks cleaned by the optimiser (kde's bandwidths)
-``kde_clean_opt``   both (the paper's full method)
+``kde_clean_opt``   both (the paper's full method, on our carried output)
+``kde_object_opt``  ``kde_object`` + the optimiser as ``kde_opt``: the paper's output and
+                    optimiser (not in the default run: 6-8 s more per split, past the 15 min
+                    budget on 2 cores)
 ==================  ==========================================================================
 
 Per split and condition: the final-pose position (mm) and rotation (deg) error against the true
