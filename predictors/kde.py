@@ -523,9 +523,10 @@ class ConditionalKDE:
         self.neighbours = None if neighbours is None else min(int(neighbours), n)
         self._scaled_outputs = outputs / self.h_out
         self._scaled_inputs = inputs / self.h_in
-        self._brute = d_in > 8 and self.neighbours is not None and self.neighbours < n
+        # In more than ~8 dimensions a KD-tree visits most leaves: one pass is faster there.
+        brute = d_in > 8 and self.neighbours is not None and self.neighbours < n
         self._tree = None
-        if self.neighbours is not None and not self._brute:
+        if self.neighbours is not None and not brute:
             self._tree = cKDTree(self._scaled_inputs)
 
     def __len__(self) -> int:
@@ -557,7 +558,6 @@ class ConditionalKDE:
         if self.neighbours is None:
             index = np.broadcast_to(np.arange(len(self.inputs)), (len(z), len(self.inputs)))
             return index, -0.5 * np.sum(diff**2, axis=2)
-        # In more than ~8 dimensions a KD-tree visits most leaves; one pass is faster.
         all_sq = np.einsum("bnd,bnd->bn", diff, diff)
         index = np.argpartition(all_sq, self.neighbours - 1, axis=1)[:, : self.neighbours]
         return index, -0.5 * np.take_along_axis(all_sq, index, axis=1)

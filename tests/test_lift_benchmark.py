@@ -8,7 +8,9 @@ import time
 import numpy as np
 import pytest
 
+from kopt_gym.envs.lift.collect import collect_lifts
 from kopt_gym.errors import InvalidArgumentError
+from predictors.kde import KDEConfig
 from predictors.lift_benchmark import (
     LiftBenchConfig,
     goals,
@@ -119,9 +121,6 @@ def test_the_scripts_parallel_jobs_give_the_same_numbers_and_resume(small_run, t
 def test_the_papers_method_is_its_object_output_optimised_without_the_height_term():
     """``kde_object_opt`` (on request) is ``kde_object``'s fitted densities with the optimiser
     of ``kde_opt``: height term off, the allowance kept; ``kde_object`` itself stays raw."""
-    from kopt_gym.envs.lift.collect import collect_lifts
-    from predictors.kde import KDEConfig
-
     episodes = collect_lifts("box", 3, seed=0, physics="hidden")
     config = LiftBenchConfig(objects=("box",), episodes=3,
                              kde=KDEConfig(collision_output="carried", residual_scale=0.5),
