@@ -42,6 +42,13 @@ links into the object at the predicted poses measured with MuJoCo's geom distanc
 shape (:class:`kopt_gym.envs.lift.contact.LinkPenetrationProbe`, never the optimiser's points),
 and for the physics conditions ``held_s``, the longest time every link touched the simulated
 object (the recorded lifts hold it for ``held_s_true``).
+
+The optimised conditions are stochastic: the swarm's random stream changes which correction a
+step gets, and the open loop carries it forward, so one split's eq. (10) error can differ several
+fold between swarm seeds (seed 1, kde_opt, 5 seeds: up to 5.5x on a bottle split, 1.8x on a
+stapler split). ``LiftBenchConfig.optimizer_seeds = R`` rolls each optimised condition out R
+times per split and scores the split by the medians (:func:`pooled_scores`), so the paired tests
+compare the optimiser's typical effect rather than one draw; the default, 1, is one rollout.
 """
 
 from __future__ import annotations
@@ -150,6 +157,12 @@ class LiftBenchConfig:
     # of the grasp.
     optimizer_allowance: float = 0.001
     optimizer_tolerance: float = 0.0  # m, beyond the allowance
+    # Rollouts per optimised condition and split, each with its own swarm seed (the config's
+    # seed, then seed + 1000 r): the optimiser's random stream changes a split's eq. (10) error
+    # by up to 5x (the closed loop carries a different correction forward), so R > 1 scores the
+    # split by the median over the R rollouts (the deepest penetration of any of them for the
+    # maxima) and keeps each rollout's error under "swarm_mean_err". 1: one rollout, the seed's.
+    optimizer_seeds: int = 1
 
     def __post_init__(self) -> None:
         unknown = set(self.conditions) - set(CONDITIONS)
@@ -181,6 +194,11 @@ class LiftBenchConfig:
                 raise InvalidArgumentError(
                     f"{name} must be a finite number >= 0 (m), got {value!r}"
                 )
+        if not (isinstance(self.optimizer_seeds, int) and self.optimizer_seeds >= 1):
+            raise InvalidArgumentError(
+                f"optimizer_seeds must be an int >= 1 (rollouts per optimised condition), got "
+                f"{self.optimizer_seeds!r}"
+            )
         if not self.surface_spacing > 0:
             raise InvalidArgumentError("surface_spacing must be > 0 m (the scans' voxel size)")
         if self.splits is not None and not all(0 <= s < self.episodes for s in self.splits):
@@ -230,6 +248,26 @@ def _score(test: LiftEpisode, pred: np.ndarray, probe: LinkPenetrationProbe) -> 
         "penetration_max_mm": float(penetration.max()),
         "pos_mm_curve": metrics.position_error_mm(true, pred).tolist(),
     }
+
+
+def _reseeded(predictor: MotionPredictor, seed: int) -> MotionPredictor:
+    """``predictor`` (fitted, with a kinematic optimiser) with the same optimiser on swarm seed
+    ``seed``."""
+    opt = predictor.optimizer
+    return predictor.with_optimizer(KinematicOptimizer(opt.checker, opt.config, rng=seed,
+                                                       links=opt.links))  # fmt: skip
+
+
+def pooled_scores(scores: list[dict[str, Any]]) -> dict[str, Any]:
+    """One split's score from the :func:`_score` of R rollouts (R swarm seeds): the median of
+    every metric and of the position error at every frame, the maximum of the penetration
+    maxima; ``"swarm_mean_err"`` lists each rollout's eq. (10) error (the first: the seed's)."""
+    out = {key: float(np.median([s[key] for s in scores])) for key in scores[0]
+           if key not in ("penetration_max_mm", "pos_mm_curve")}  # fmt: skip
+    out["penetration_max_mm"] = float(max(s["penetration_max_mm"] for s in scores))
+    out["pos_mm_curve"] = np.median([s["pos_mm_curve"] for s in scores], axis=0).tolist()
+    out["swarm_mean_err"] = [float(s["mean_err"]) for s in scores]
+    return out
 
 
 # learned(object, train, test, config, wanted, clean_cache) -> fitted learned conditions
@@ -359,8 +397,13 @@ def run_split(
         t1 = time.perf_counter()
         traj = test.trajectory
         pred = predictors[cond].rollout(traj.tracked_object_pose[:2], traj.finger_pose)
-        timings["predict_s"][cond] = time.perf_counter() - t1
         score = _score(test, pred, probe)
+        if cond in OPTIMISED and config.optimizer_seeds > 1:
+            repeats = [_score(test, _reseeded(predictors[cond], config.seed + 1000 * r).rollout(
+                traj.tracked_object_pose[:2], traj.finger_pose), probe)
+                for r in range(1, config.optimizer_seeds)]  # fmt: skip
+            score = pooled_scores([score, *repeats])
+        timings["predict_s"][cond] = time.perf_counter() - t1
         if cond in PHYSICS:
             score["held_s"] = predictors[cond].held_seconds
         row["conditions"][cond] = score

@@ -25,6 +25,7 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
 from tqdm.auto import tqdm
 
 from kopt_gym.io import atomic_path, to_jsonable
@@ -215,7 +216,7 @@ def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
     if args.conditions:
         kwargs["conditions"] = tuple(args.conditions)
     for name in ("surface_subdivisions", "surface_curvature_neighbours", "optimizer_allowance",
-                 "optimizer_tolerance"):  # fmt: skip
+                 "optimizer_tolerance", "optimizer_seeds"):  # fmt: skip
         if getattr(args, name) is not None:
             kwargs[name] = getattr(args, name)
     # The KDE's own bandwidth selection (held-out rollouts of training lifts) is opt-in: it
@@ -245,6 +246,18 @@ def _fmt(summary: dict, key: str, digits: int) -> str:
     return f"{text} [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]" if ci else text
 
 
+def swarm_spread(result: dict) -> dict[str, tuple[float, float]]:
+    """Per optimised condition run on several swarm seeds: the median and the maximum over the
+    splits of (largest / smallest eq. (10) error of the split's rollouts)."""
+    ratios: dict[str, list[float]] = {}
+    for split in result["splits"]:
+        for cond, score in split["conditions"].items():
+            errors = score.get("swarm_mean_err")
+            if errors and len(errors) > 1:
+                ratios.setdefault(cond, []).append(max(errors) / max(min(errors), 1e-12))
+    return {c: (float(np.median(r)), float(max(r))) for c, r in ratios.items()}
+
+
 def tables(results: dict, config: LiftBenchConfig) -> str:
     lines = []
     for obj, result in results.items():
@@ -267,6 +280,15 @@ def tables(results: dict, config: LiftBenchConfig) -> str:
                 f"{_fmt(s, 'mean_err', 3)} | {s['err_track']:.3f} | {s['lag_s']:+.2f} | "
                 f"{s['penetration_mm']:.2f} / {s['penetration_max_mm_all']:.2f} | {held} |"
             )
+        spread = swarm_spread(result)
+        if spread:
+            lines += [
+                "",
+                f"Optimised conditions scored by the median over "
+                f"{config.optimizer_seeds} swarm seeds per split; per split the largest "
+                "over the smallest eq. (10) error of its rollouts, median (max): "
+                + ", ".join(f"{c} {m:.2f} ({x:.2f})" for c, (m, x) in spread.items()),
+            ]
         chosen = [s["kde_residual_scale"] for s in result["splits"] if "kde_residual_scale" in s]
         if chosen:
             counts = {a: chosen.count(a) for a in sorted(set(chosen))}
@@ -337,6 +359,12 @@ def main(argv: list[str] | None = None) -> dict:
         "--optimizer-tolerance", type=float, default=None,
         help="m beyond the allowance below which a pose is left as is (default 0; before Dec "
              "17: allowance 0, tolerance 0.002, subdivisions 1)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--optimizer-seeds", type=int, default=None,
+        help="rollouts per optimised condition and split, each on its own swarm seed; the "
+             "split's score is their median (default 1: one rollout; each more costs that "
+             "condition's prediction time again)",
     )  # fmt: skip
     parser.add_argument(
         "--select-bandwidths", action="store_true",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 
@@ -16,6 +17,7 @@ from predictors.lift_benchmark import (
     goals,
     lag_seconds,
     learned_predictors,
+    pooled_scores,
     run_object,
 )
 
@@ -44,6 +46,24 @@ def test_config_refuses_unknown_names():
         LiftBenchConfig(objects=("teapot",))
     with pytest.raises(InvalidArgumentError, match="splits"):
         LiftBenchConfig(splits=(12,))
+    for bad in (0, 1.5, None):
+        with pytest.raises(InvalidArgumentError, match="optimizer_seeds"):
+            LiftBenchConfig(optimizer_seeds=bad)
+
+
+def test_rollouts_on_several_swarm_seeds_pool_to_medians_and_the_deepest_penetration():
+    def score(err, pen_max, curve):
+        return {"final_pos_mm": 10 * err, "mean_err": err, "penetration_mm": pen_max / 2,
+                "penetration_max_mm": pen_max, "pos_mm_curve": curve}  # fmt: skip
+
+    scores = [score(0.05, 1.2, [0.0, 1.0]), score(0.20, 3.0, [0.0, 5.0]),
+              score(0.07, 1.0, [0.0, 2.0])]  # fmt: skip
+    pooled = pooled_scores(scores)
+    assert pooled["mean_err"] == 0.07 and pooled["final_pos_mm"] == pytest.approx(0.7)
+    assert pooled["penetration_mm"] == 0.6  # the median of the medians
+    assert pooled["penetration_max_mm"] == 3.0  # the deepest of any rollout, not its median
+    assert pooled["pos_mm_curve"] == [0.0, 2.0]
+    assert pooled["swarm_mean_err"] == [0.05, 0.20, 0.07]  # the first: the config's seed
 
 
 SMALL = LiftBenchConfig(
@@ -116,6 +136,23 @@ def test_the_scripts_parallel_jobs_give_the_same_numbers_and_resume(small_run, t
     again = bench_lift.run_objects(["box"], SMALL, 1, tmp_path, key, Bar())["box"]
     assert again["splits"][0]["conditions"]["kde"]["final_pos_mm"] == -1.0
     assert bench_lift._load(saved, {"test": 2}) is None  # made with another config: redone
+
+
+@pytest.mark.slow
+def test_more_swarm_seeds_keep_the_first_rollout_and_leave_unoptimised_conditions_alone(
+    small_run,
+):
+    """optimizer_seeds = 2 adds a rollout on another swarm seed to each optimised condition:
+    its first rollout is the one-seed run's, and the KDE without optimiser is unchanged."""
+    config = dataclasses.replace(SMALL, conditions=("kde", "kde_opt"), optimizer_seeds=2)
+    result = run_object("box", config, learned=learned_predictors, log=lambda _: None)
+    once, _ = small_run
+    two, one = result["splits"][0]["conditions"], once["splits"][0]["conditions"]
+    assert two["kde"] == one["kde"] and "swarm_mean_err" not in two["kde"]
+    errors = two["kde_opt"]["swarm_mean_err"]
+    assert len(errors) == 2 and errors[0] == one["kde_opt"]["mean_err"]
+    assert two["kde_opt"]["mean_err"] == pytest.approx(float(np.median(errors)))
+    assert two["kde_opt"]["penetration_max_mm"] >= one["kde_opt"]["penetration_max_mm"]
 
 
 def test_the_papers_method_is_its_object_output_optimised_without_the_height_term():
