@@ -397,13 +397,17 @@ def run_split(
         t1 = time.perf_counter()
         traj = test.trajectory
         pred = predictors[cond].rollout(traj.tracked_object_pose[:2], traj.finger_pose)
+        timings["predict_s"][cond] = time.perf_counter() - t1
         score = _score(test, pred, probe)
         if cond in OPTIMISED and config.optimizer_seeds > 1:
-            repeats = [_score(test, _reseeded(predictors[cond], config.seed + 1000 * r).rollout(
-                traj.tracked_object_pose[:2], traj.finger_pose), probe)
-                for r in range(1, config.optimizer_seeds)]  # fmt: skip
+            repeats = []
+            for r in range(1, config.optimizer_seeds):
+                t1 = time.perf_counter()
+                again = _reseeded(predictors[cond], config.seed + 1000 * r).rollout(
+                    traj.tracked_object_pose[:2], traj.finger_pose)  # fmt: skip
+                timings["predict_s"][cond] += time.perf_counter() - t1  # all R rollouts
+                repeats.append(_score(test, again, probe))
             score = pooled_scores([score, *repeats])
-        timings["predict_s"][cond] = time.perf_counter() - t1
         if cond in PHYSICS:
             score["held_s"] = predictors[cond].held_seconds
         row["conditions"][cond] = score
