@@ -394,24 +394,23 @@ def run_split(
     for cond in config.conditions:
         if cond not in predictors:
             continue
-        t1 = time.perf_counter()
         traj = test.trajectory
-        pred = predictors[cond].rollout(traj.tracked_object_pose[:2], traj.finger_pose)
-        timings["predict_s"][cond] = time.perf_counter() - t1
-        score = _score(test, pred, probe)
-        if cond in OPTIMISED and config.optimizer_seeds > 1:
-            repeats = []
-            for r in range(1, config.optimizer_seeds):
-                t1 = time.perf_counter()
-                again = _reseeded(predictors[cond], config.seed + 1000 * r).rollout(
-                    traj.tracked_object_pose[:2], traj.finger_pose)  # fmt: skip
-                timings["predict_s"][cond] += time.perf_counter() - t1  # all R rollouts
-                repeats.append(_score(test, again, probe))
-            score = pooled_scores([score, *repeats])
+        runs = config.optimizer_seeds if cond in OPTIMISED else 1
+        timings["predict_s"][cond], scores = 0.0, []
+        for r in range(runs):  # r = 0: the condition as fitted, on the config's swarm seed
+            predictor = (
+                predictors[cond] if r == 0 else _reseeded(predictors[cond], config.seed + 1000 * r)
+            )
+            t1 = time.perf_counter()
+            pred = predictor.rollout(traj.tracked_object_pose[:2], traj.finger_pose)
+            timings["predict_s"][cond] += time.perf_counter() - t1  # rollouts only
+            scores.append(_score(test, pred, probe))
+            if r == 0:  # the snapshot shows the first rollout
+                row["snapshot"][cond] = pred[frame].tolist()
+        score = scores[0] if runs == 1 else pooled_scores(scores)
         if cond in PHYSICS:
             score["held_s"] = predictors[cond].held_seconds
         row["conditions"][cond] = score
-        row["snapshot"][cond] = pred[frame].tolist()
     row["held_s_true"] = held_seconds(test.link_contacts, DT)
     if "kde" in predictors:  # the carried residual's scale chosen on held-out training lifts
         row["kde_residual_scale"] = float(predictors["kde"].residual_scale)
