@@ -163,6 +163,15 @@ class KinematicConfig:
             iterations (30 ms per pose), and the distance to the true poses 7.44 mm instead of
             7.31 mm. More patience (4) or a pattern-search polish after the swarm gained 1-2% for
             20-40% more time.
+        polish: rounds of a shrink search after the swarm (0: none, the default): each round
+            scores, in one batched call, the swarm's best correction with each rotation
+            component ``qx, qy, qz``, each translation component, the whole rotation and the
+            whole translation scaled to 0 and to 1/2 (16 corrections nearer the identity) and
+            keeps the lowest if it lowers eq. (9); it stops when none does. The swarm ends
+            with random components in directions the penetration term hardly sees (a spin
+            about a round object's axis, a slide along a flat face); their stay-close cost is
+            small, so they survive, and in an open-loop prediction corrected every frame they
+            add up instead of cancelling. The shrink removes what the cost does not need.
     """
 
     penetration: str = "depth"
@@ -180,6 +189,7 @@ class KinematicConfig:
     allowance: float = 0.0
     margin: float = 0.001
     seed_spread: float = 0.002
+    polish: int = 0
     pso: PSOConfig = field(
         default_factory=lambda: PSOConfig(
             n_particles=32, max_iter=20, tol=0.005, patience=3, velocity_clamp=0.1
@@ -196,6 +206,12 @@ class KinematicConfig:
                 )
             object.__setattr__(self, "height_term", self.use_height)
             object.__setattr__(self, "use_height", None)
+        if isinstance(self.polish, bool) or not isinstance(self.polish, numbers.Integral) or (
+                self.polish < 0):  # fmt: skip
+            raise InvalidArgumentError(
+                f"KinematicConfig.polish must be an integer >= 0 (rounds of the shrink search; "
+                f"0: none), got {self.polish!r}"
+            )
         if self.penetration not in PENETRATION_TERMS:
             raise InvalidArgumentError(
                 f"KinematicConfig.penetration must be one of {PENETRATION_TERMS}, got "
@@ -376,6 +392,20 @@ def _pose_change(previous: np.ndarray, current: np.ndarray) -> np.ndarray:
     """:func:`kopt_gym.geometry.pose_change` of two ``(7,)`` unit-quaternion poses."""
     inv = _invert(previous)
     return _compose(inv, current, _rotation_matrices(inv[None, :4])[0])
+
+
+def _shrink_factors() -> np.ndarray:
+    """``(16, 7)`` factors of the shrink search: per row one group of components (each of ``qx,
+    qy, qz, x, y, z``, then the rotation and the translation) scaled by 0 or 1/2, the others by
+    1 (``qw`` is renormalised after)."""
+    groups = [[1], [2], [3], [4], [5], [6], [1, 2, 3], [4, 5, 6]]
+    rows = np.ones((2 * len(groups), 7))
+    for i, (group, factor) in enumerate((g, f) for g in groups for f in (0.0, 0.5)):
+        rows[i, group] = factor
+    return rows
+
+
+_SHRINK = _shrink_factors()
 
 
 def _normalise_quaternions(x: np.ndarray) -> np.ndarray:
@@ -1033,6 +1063,23 @@ class KinematicOptimizer:
         lower[4:], upper[4:] = -half, half
         return lower, upper, l1_bound
 
+    def _shrink(
+        self, objective, x: np.ndarray, cost: float, lower: np.ndarray, upper: np.ndarray
+    ) -> tuple[np.ndarray, float, int]:
+        """``config.polish`` rounds of the shrink search (see :class:`KinematicConfig`) from the
+        correction ``x`` ``(7,)`` of cost ``cost``: ``(correction, its cost, rows scored)``."""
+        n_rows = 0
+        for _ in range(self.config.polish):
+            trials = np.clip(x * _SHRINK, lower, upper)  # (16, 7)
+            _normalise_quaternions(trials)
+            values = objective(trials)
+            n_rows += len(trials)
+            i = int(np.argmin(values))
+            if not values[i] < cost:
+                break
+            x, cost = trials[i], float(values[i])
+        return x, cost, n_rows
+
     def _swarm_seeds(self, candidates: np.ndarray) -> np.ndarray:
         """Candidates plus Gaussian copies around them, ``n_seeded`` rows in all."""
         n_extra = max(0, self._n_seeded - len(candidates))
@@ -1168,17 +1215,20 @@ class KinematicOptimizer:
             x0=seeds,
             project=_normalise_quaternions,
         )
-        correction = _unit_quaternion_rows(res.x.copy(), "correction")
+        best, best_cost, n_polish = res.x.copy(), float(res.fun), 0
+        if self.config.polish:
+            best, best_cost, n_polish = self._shrink(objective, best, best_cost, lower, upper)
+        correction = _unit_quaternion_rows(best, "correction")
         corrected = _unit_quaternion_rows(_compose(pose, correction, scene.rot), "pose")
         after = self._scene(corrected, fingers)
         return CorrectionResult(
             pose=corrected,
             correction=correction,
             cost_before=cost_before,
-            cost_after=float(res.fun),
+            cost_after=best_cost,
             depth_before=scene.max_depth,
             depth_after=after.max_depth,
-            n_evals=len(candidates) + res.n_evals,
+            n_evals=len(candidates) + res.n_evals + n_polish,
             optimized=True,
         )
 

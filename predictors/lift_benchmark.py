@@ -157,6 +157,8 @@ class LiftBenchConfig:
     # of the grasp.
     optimizer_allowance: float = 0.001
     optimizer_tolerance: float = 0.0  # m, beyond the allowance
+    # rounds of the optimiser's shrink search after the swarm (KinematicConfig.polish; 0: none)
+    optimizer_polish: int = 0
     # Rollouts per optimised condition and split, each with its own swarm seed (the config's
     # seed, then seed + 1000 r): the optimiser's random stream changes a split's eq. (10) error
     # by up to 5x (the closed loop carries a different correction forward), so R > 1 scores the
@@ -194,6 +196,11 @@ class LiftBenchConfig:
                 raise InvalidArgumentError(
                     f"{name} must be a finite number >= 0 (m), got {value!r}"
                 )
+        if not (isinstance(self.optimizer_polish, int) and self.optimizer_polish >= 0):
+            raise InvalidArgumentError(
+                f"optimizer_polish must be an int >= 0 (rounds of the shrink search), got "
+                f"{self.optimizer_polish!r}"
+            )
         if not (isinstance(self.optimizer_seeds, int) and self.optimizer_seeds >= 1):
             raise InvalidArgumentError(
                 f"optimizer_seeds must be an int >= 1 (rollouts per optimised condition), got "
@@ -691,7 +698,8 @@ def _checker_and_links(test: LiftEpisode, config: LiftBenchConfig):
 
 def _optimizer(checker, links, config: LiftBenchConfig, height_term: bool):
     kinematic = KinematicConfig(height_term=height_term, tolerance=config.optimizer_tolerance,
-                                allowance=config.optimizer_allowance)  # fmt: skip
+                                allowance=config.optimizer_allowance,
+                                polish=config.optimizer_polish)  # fmt: skip
     return KinematicOptimizer(checker, kinematic, rng=config.seed, links=links)
 
 

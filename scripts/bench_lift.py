@@ -216,7 +216,7 @@ def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
     if args.conditions:
         kwargs["conditions"] = tuple(args.conditions)
     for name in ("surface_subdivisions", "surface_curvature_neighbours", "optimizer_allowance",
-                 "optimizer_tolerance", "optimizer_seeds"):  # fmt: skip
+                 "optimizer_tolerance", "optimizer_seeds", "optimizer_polish"):  # fmt: skip
         if getattr(args, name) is not None:
             kwargs[name] = getattr(args, name)
     # The KDE's own bandwidth selection (held-out rollouts of training lifts) is opt-in: it
@@ -359,6 +359,11 @@ def main(argv: list[str] | None = None) -> dict:
         "--optimizer-tolerance", type=float, default=None,
         help="m beyond the allowance below which a pose is left as is (default 0; before Dec "
              "17: allowance 0, tolerance 0.002, subdivisions 1)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--optimizer-polish", type=int, default=None,
+        help="rounds of the optimiser's shrink search after the swarm (default 0: none; see "
+             "KinematicConfig.polish)",
     )  # fmt: skip
     parser.add_argument(
         "--optimizer-seeds", type=int, default=None,

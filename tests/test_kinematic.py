@@ -289,6 +289,29 @@ def test_same_seed_gives_identical_corrections(checkers):
     assert a.cost_after == b.cost_after and a.n_evals == b.n_evals
 
 
+def test_polish_only_shrinks_the_swarm_correction_and_never_raises_its_cost(checkers):
+    # A finger 4 mm into the cylinder's side: a spin about the cylinder's own axis does not
+    # change the penetration, so the swarm's best keeps random rotation the shrink search
+    # removes. Same swarm seed, so the polished run starts from the unpolished run's result.
+    checker = checkers["cylinder"]
+    gained = []
+    for seed in range(4):
+        pose = _resting("cylinder", yaw=0.3 + seed)
+        side = geometry.as_rotation(pose[:4]).apply([0.0, -1.0, 0.0])[0]
+        finger = (pose[4:] + side * (0.035 + 0.01 - 0.004))[None]
+        plain = KinematicOptimizer(checker, KinematicConfig(), rng=seed).correct(pose, finger)
+        polished = KinematicOptimizer(checker, KinematicConfig(polish=5), rng=seed).correct(
+            pose, finger
+        )
+        assert polished.cost_after <= plain.cost_after
+        assert polished.n_evals > plain.n_evals
+        assert _depths(checker, polished.pose, finger)[0] < 1e-3
+        # every component (qx qy qz x y z) as close to the identity or closer
+        assert np.all(np.abs(polished.correction[1:]) <= np.abs(plain.correction[1:]) + 1e-12)
+        gained.append(plain.cost_after - polished.cost_after)
+    assert max(gained) > 0.0  # the swarm's best is not already a shrink optimum
+
+
 # ------------------------------------------------------------------ cleaning a tracked push
 
 
@@ -379,6 +402,8 @@ def test_bad_inputs_raise_clear_errors(checkers):
         ({"use_height": 1}, "use_height"),
         ({"height_term": "no"}, "height_term"),
         ({"pso": {"n_particles": 8}}, "PSOConfig"),
+        ({"polish": -1}, "polish"),
+        ({"polish": 1.5}, "polish"),
     ],
 )
 def test_bad_config_raises(kwargs, match):

@@ -49,6 +49,9 @@ def test_config_refuses_unknown_names():
     for bad in (0, 1.5, None):
         with pytest.raises(InvalidArgumentError, match="optimizer_seeds"):
             LiftBenchConfig(optimizer_seeds=bad)
+    for bad in (-1, 2.0, None):
+        with pytest.raises(InvalidArgumentError, match="optimizer_polish"):
+            LiftBenchConfig(optimizer_polish=bad)
 
 
 def test_rollouts_on_several_swarm_seeds_pool_to_medians_and_the_deepest_penetration():
@@ -157,11 +160,13 @@ def test_more_swarm_seeds_keep_the_first_rollout_and_leave_unoptimised_condition
 
 def test_the_papers_method_is_its_object_output_optimised_without_the_height_term():
     """``kde_object_opt`` (on request) is ``kde_object``'s fitted densities with the optimiser
-    of ``kde_opt``: height term off, the allowance kept; ``kde_object`` itself stays raw."""
+    of ``kde_opt``: height term off, the allowance and the shrink search kept; ``kde_object``
+    itself stays raw."""
     episodes = collect_lifts("box", 3, seed=0, physics="hidden")
     config = LiftBenchConfig(objects=("box",), episodes=3,
                              kde=KDEConfig(collision_output="carried", residual_scale=0.5),
-                             conditions=("kde_object", "kde_object_opt"))  # fmt: skip
+                             conditions=("kde_object", "kde_object_opt"),
+                             optimizer_polish=2)  # fmt: skip
     cache = {e.trajectory.seed: e.trajectory.tracked_object_pose for e in episodes}
     out = learned_predictors("box", episodes[:2], episodes[2], config, {"kde_object_opt"}, cache)
     raw, optimised = out["kde_object"], out["kde_object_opt"]
@@ -170,6 +175,7 @@ def test_the_papers_method_is_its_object_output_optimised_without_the_height_ter
     assert optimised.collision is raw.collision and optimised.free is raw.free
     kinematic = optimised.optimizer.config
     assert not kinematic.height_term and kinematic.allowance == config.optimizer_allowance
+    assert kinematic.polish == 2
     assert "kde_object_opt" not in LiftBenchConfig().conditions  # not in the default run
 
 
