@@ -8,7 +8,9 @@ object model every condition sees is the test lift's own pre-grasp scan (never t
 densified on its local surface patches, planes fitted to 12 neighbours bent by quadrics fitted
 to 30 (:func:`kopt_gym.scanner.densify_surface`: between the 5 mm voxels' points a 9 mm link
 would sink up to ~1.5 mm unseen, and a plane cuts inside a curved face); the optimiser keeps 1
-mm of link penetration, the sink of the squeezing hand (``KinematicConfig.allowance``).
+mm of link penetration, the sink of the squeezing hand (``KinematicConfig.allowance``), and
+after its swarm shrinks the correction towards no change while eq. (9) does not rise
+(``KinematicConfig.polish``, 5 rounds).
 
 Conditions:
 
@@ -157,8 +159,12 @@ class LiftBenchConfig:
     # of the grasp.
     optimizer_allowance: float = 0.001
     optimizer_tolerance: float = 0.0  # m, beyond the allowance
-    # rounds of the optimiser's shrink search after the swarm (KinematicConfig.polish; 0: none)
-    optimizer_polish: int = 0
+    # Rounds of the optimiser's shrink search after the swarm (KinematicConfig.polish; 0:
+    # none): the swarm's best keeps small random components (a spin about the bottle's axis, a
+    # slide along a face) that every held frame adds to the open loop; shrinking them lowered
+    # the split-to-split swarm spread and the bottle's loss from the optimiser (Dec 19, seeds 1
+    # and 2, five swarm seeds, README).
+    optimizer_polish: int = 5
     # Rollouts per optimised condition and split, each with its own swarm seed (the config's
     # seed, then seed + 1000 r): the optimiser's random stream changes a split's eq. (10) error
     # by up to 5x (the closed loop carries a different correction forward), so R > 1 scores the
