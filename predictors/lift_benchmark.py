@@ -162,8 +162,8 @@ class LiftBenchConfig:
     # Rounds of the optimiser's shrink search after the swarm (KinematicConfig.polish; 0:
     # none): the swarm's best keeps small random components (a spin about the bottle's axis, a
     # slide along a face) that every held frame adds to the open loop; shrinking them lowered
-    # the split-to-split swarm spread and the bottle's loss from the optimiser (Dec 19, seeds 1
-    # and 2, five swarm seeds, README).
+    # the swarm spread and the bottle's loss from the optimiser on seeds 1-3 (Dec 19, five
+    # swarm seeds per split, README).
     optimizer_polish: int = 5
     # Rollouts per optimised condition and split, each with its own swarm seed (the config's
     # seed, then seed + 1000 r): the optimiser's random stream changes a split's eq. (10) error
@@ -202,7 +202,8 @@ class LiftBenchConfig:
                 raise InvalidArgumentError(
                     f"{name} must be a finite number >= 0 (m), got {value!r}"
                 )
-        if not (isinstance(self.optimizer_polish, int) and self.optimizer_polish >= 0):
+        polish = self.optimizer_polish
+        if isinstance(polish, bool) or not (isinstance(polish, int) and polish >= 0):
             raise InvalidArgumentError(
                 f"optimizer_polish must be an int >= 0 (rounds of the shrink search), got "
                 f"{self.optimizer_polish!r}"

@@ -362,8 +362,8 @@ def main(argv: list[str] | None = None) -> dict:
     )  # fmt: skip
     parser.add_argument(
         "--optimizer-polish", type=int, default=None,
-        help="rounds of the optimiser's shrink search after the swarm (default 0: none; see "
-             "KinematicConfig.polish)",
+        help="rounds of the optimiser's shrink search after the swarm (default 5; 0: none, "
+             "the runs before Dec 19's second session; see KinematicConfig.polish)",
     )  # fmt: skip
     parser.add_argument(
         "--optimizer-seeds", type=int, default=None,

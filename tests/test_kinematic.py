@@ -290,9 +290,10 @@ def test_same_seed_gives_identical_corrections(checkers):
 
 
 def test_polish_only_shrinks_the_swarm_correction_and_never_raises_its_cost(checkers):
-    # A finger 4 mm into the cylinder's side: a spin about the cylinder's own axis does not
-    # change the penetration, so the swarm's best keeps random rotation the shrink search
-    # removes. Same swarm seed, so the polished run starts from the unpolished run's result.
+    # A finger 4 mm into the cylinder's side: a slide along the side or a spin about the
+    # cylinder's own axis hardly changes the penetration, so the swarm's best keeps components
+    # the shrink search removes (here a 0.4 mm slide). Same swarm seed, so the polished run
+    # starts from the unpolished run's result.
     checker = checkers["cylinder"]
     gained = []
     for seed in range(4):

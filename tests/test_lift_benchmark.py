@@ -49,7 +49,7 @@ def test_config_refuses_unknown_names():
     for bad in (0, 1.5, None):
         with pytest.raises(InvalidArgumentError, match="optimizer_seeds"):
             LiftBenchConfig(optimizer_seeds=bad)
-    for bad in (-1, 2.0, None):
+    for bad in (-1, 2.0, None, True):
         with pytest.raises(InvalidArgumentError, match="optimizer_polish"):
             LiftBenchConfig(optimizer_polish=bad)
 
