@@ -48,9 +48,10 @@ object (the recorded lifts hold it for ``held_s_true``).
 The optimised conditions are stochastic: the swarm's random stream changes which correction a
 step gets, and the open loop carries it forward, so one split's eq. (10) error can differ several
 fold between swarm seeds (seed 1, kde_opt, 5 seeds: up to 5.5x on a bottle split, 1.8x on a
-stapler split). ``LiftBenchConfig.optimizer_seeds = R`` rolls each optimised condition out R
-times per split and scores the split by the medians (:func:`pooled_scores`), so the paired tests
-compare the optimiser's typical effect rather than one draw; the default, 1, is one rollout.
+stapler split before the shrink search; 2.0x and 1.8x with it).
+``LiftBenchConfig.optimizer_seeds = R`` rolls each optimised condition out R times per split
+and scores the split by the medians (:func:`pooled_scores`), so the paired tests compare the
+optimiser's typical effect rather than one draw; the default, 1, is one rollout.
 """
 
 from __future__ import annotations
@@ -202,17 +203,15 @@ class LiftBenchConfig:
                 raise InvalidArgumentError(
                     f"{name} must be a finite number >= 0 (m), got {value!r}"
                 )
-        polish = self.optimizer_polish
-        if isinstance(polish, bool) or not (isinstance(polish, int) and polish >= 0):
-            raise InvalidArgumentError(
-                f"optimizer_polish must be an int >= 0 (rounds of the shrink search), got "
-                f"{self.optimizer_polish!r}"
-            )
-        if not (isinstance(self.optimizer_seeds, int) and self.optimizer_seeds >= 1):
-            raise InvalidArgumentError(
-                f"optimizer_seeds must be an int >= 1 (rollouts per optimised condition), got "
-                f"{self.optimizer_seeds!r}"
-            )
+        for name, low, meaning in (
+            ("optimizer_polish", 0, "rounds of the shrink search"),
+            ("optimizer_seeds", 1, "rollouts per optimised condition"),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not (isinstance(value, int) and value >= low):
+                raise InvalidArgumentError(
+                    f"{name} must be an int >= {low} ({meaning}), got {value!r}"
+                )
         if not self.surface_spacing > 0:
             raise InvalidArgumentError("surface_spacing must be > 0 m (the scans' voxel size)")
         if self.splits is not None and not all(0 <= s < self.episodes for s in self.splits):
