@@ -224,6 +224,9 @@ def densify_surface(
     neighbours: int = 12,
     planarity: float = 0.035,
     curvature_neighbours: int | None = 30,
+    snap_distance: float | None = 0.002,
+    normal_agreement: float = math.radians(30.0),
+    min_inliers: int = 10,
 ) -> np.ndarray:
     """A denser, denoised surface sample ``(M, 3)`` of a voxel-downsampled cloud ``(N, 3)`` (m,
     any frame), for sphere-to-point checks that must not let a sphere sink between points.
@@ -250,6 +253,20 @@ def densify_surface(
     gap between the true depth of a link and its depth in the model went from +0.37 to +0.04
     mm on the bottle (max +0.87 -> +0.52), -0.04 -> -0.02 on the box, +0.08 -> +0.11 on the
     stapler. None: the plane alone.
+
+    Near an edge a point's neighbours straddle two faces, so the point is not flat: it would be
+    kept as measured (with the scan's full noise and no splats), and its flat neighbours'
+    quadrics are fitted to both faces: a band along every edge where a link sinks unseen
+    (on a seed-2 box lift: a link 3.5 mm from a vertical edge 2.15 mm into the true box, 1.29 mm
+    into the model). With ``snap_distance`` such a point takes the plane of its flat neighbour
+    whose plane it lies closest to, if within ``snap_distance``, and is densified on it; and the
+    quadric is fitted only to the flat (or snapped) neighbours whose normals lie within
+    ``normal_agreement`` of the point's, falling back to the plane below ``min_inliers`` of
+    them. On three seed-0 lifts per object, spheres of the link's radius placed 0.3-2.5 mm into
+    the true surface anywhere near the scan are more than 1 mm deeper than the model says in
+    1.6 % of places on the box (2.7 % before), 2.6 % on the bottle (4.3 %), 11.0 % on the
+    stapler (12.4 %; 84 % of those places lie on the base plate under the top arm, which the
+    cameras see only at its rims).
     (Hand-written: a moving-least-squares surface in a library such as Open3D or PCL would do
     this, and neither is a dependency here.)
 
@@ -261,6 +278,11 @@ def densify_surface(
         planarity: largest share of the neighbours' variance off their plane for a flat point.
         curvature_neighbours: points of the quadric fit (>= 6; at most the cloud's), or None:
             project on the plane.
+        snap_distance: largest distance (m) of a non-flat point from a flat neighbour's plane
+            for it to be densified on that plane, or None: keep non-flat points as measured.
+        normal_agreement: largest angle (rad, in (0, pi/2)) between a point's normal and a
+            neighbour's for the neighbour to enter the point's quadric fit.
+        min_inliers: fewest such neighbours (>= 6) for a quadric; below it, the plane.
 
     Returns:
         ``(M, 3)`` points, ``N <= M <= N subdivisions^2``.
@@ -290,6 +312,19 @@ def densify_surface(
             f"curvature_neighbours must be None or an int >= 6 (the quadric has 6 "
             f"coefficients), got {curvature_neighbours!r}"
         )
+    if snap_distance is not None and not (snap_distance > 0 and math.isfinite(snap_distance)):
+        raise InvalidArgumentError(
+            f"snap_distance must be None or > 0 m (about three times the depth noise), got "
+            f"{snap_distance!r}"
+        )
+    if not (0.0 < normal_agreement < math.pi / 2):
+        raise InvalidArgumentError(
+            f"normal_agreement must be an angle in (0, pi/2) rad, got {normal_agreement!r}"
+        )
+    if not (isinstance(min_inliers, int) and min_inliers >= 6):
+        raise InvalidArgumentError(
+            f"min_inliers must be an int >= 6 (the quadric has 6 coefficients), got {min_inliers!r}"
+        )
     tree = cKDTree(pts)
     _, index = tree.query(pts, k=neighbours)
     near = pts[index]  # (N, k, 3), the point itself first
@@ -298,6 +333,16 @@ def densify_surface(
     values, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", centred, centred) / neighbours)
     normal, axis_u, axis_v = vectors[:, :, 0], vectors[:, :, 2], vectors[:, :, 1]  # (N, 3) each
     flat = values[:, 0] < planarity * values.sum(axis=1)  # (N,)
+    if snap_distance is not None:  # an edge point takes the nearest plane of a flat neighbour
+        rows = np.arange(len(pts))
+        other = index[:, 1:]  # (N, k - 1)
+        distance = np.abs(np.einsum("nki,nki->nk", pts[:, None] - mean[other], normal[other]))
+        best = np.argmin(np.where(flat[other], distance, np.inf), axis=1)  # (N,)
+        snap = ~flat & flat[other[rows, best]] & (distance[rows, best] < snap_distance)
+        source = np.where(snap, other[rows, best], rows)
+        mean, normal = mean[source], normal[source]
+        axis_u, axis_v = axis_u[source], axis_v[source]
+        flat = flat | snap
     offset = np.einsum("ni,ni->n", pts - mean, normal)
     base = pts - np.where(flat, offset, 0.0)[:, None] * normal  # (N, 3) projected onto the plane
     steps = (np.arange(subdivisions) - (subdivisions - 1) / 2.0) * (spacing / subdivisions)
@@ -309,12 +354,16 @@ def densify_surface(
         rel_q = pts[index_q] - pts[:, None]  # (N, q, 3)
         u, v, h = (np.einsum("nki,ni->nk", rel_q, a) for a in (axis_u, axis_v, normal))
         basis = np.stack([np.ones_like(u), u, v, u * u, u * v, v * v], axis=2)  # (N, q, 6)
-        gram = np.einsum("nki,nkj->nij", basis, basis) + 1e-15 * np.eye(6)
-        coef = np.linalg.solve(gram, np.einsum("nki,nk->ni", basis, h)[..., None])[..., 0]
+        # only neighbours on the point's own face: flat, with a normal close to the point's
+        agree = np.abs(np.einsum("nki,ni->nk", normal[index_q], normal))
+        inlier = (flat[index_q] & (agree > math.cos(normal_agreement))).astype(float)  # (N, q)
+        gram = np.einsum("nki,nkj,nk->nij", basis, basis, inlier) + 1e-15 * np.eye(6)
+        coef = np.linalg.solve(gram, np.einsum("nki,nk,nk->ni", basis, h, inlier)[..., None])
+        quadric = flat & (inlier.sum(axis=1) >= min_inliers)  # (N,)
         at_splats = np.stack([np.ones_like(step_u), step_u, step_v, step_u * step_u,
                               step_u * step_v, step_v * step_v], axis=1)  # (S, 6)  # fmt: skip
-        base = np.where(flat[:, None], pts, base)  # splats are placed from the point itself
-        lift = np.where(flat[:, None], coef @ at_splats.T, 0.0)
+        base = np.where(quadric[:, None], pts, base)  # splats are placed from the point itself
+        lift = np.where(quadric[:, None], coef[..., 0] @ at_splats.T, 0.0)
     # neighbours in plane coordinates relative to each splat, (N, S, k)
     rel = near - base[:, None]  # (N, k, 3)
     du = np.einsum("nki,ni->nk", rel, axis_u)[:, None, :] - step_u[None, :, None]

@@ -8,13 +8,15 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 import kopt_gym  # noqa: F401  (registers the envs)
 from kopt_gym import geometry
-from kopt_gym.envs.lift import LIFT_OBJECTS, LiftEnv
+from kopt_gym.collision import SurfacePoints
+from kopt_gym.envs.lift import LIFT_OBJECTS, LiftEnv, hand
 from kopt_gym.envs.lift.scene import TABLE_HEIGHT
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.scanner import DepthCamera, DepthNoise
+from kopt_gym.scanner import DepthCamera, DepthNoise, densify_surface
 
 ZERO = np.zeros(7, dtype=np.float32)
 
@@ -61,6 +63,33 @@ def test_scan_points_lie_on_the_object_surface_within_the_depth_noise(name):
     assert np.abs(distance).mean() > 0.2 * sigma  # the noise is there
     # nothing on the table: every point is above the table top, within the noise
     assert scan.world_points()[:, 2].min() > TABLE_HEIGHT - 3 * sigma
+
+
+def test_densified_scan_lets_a_link_sink_unseen_in_fewer_places_with_edge_points_snapped():
+    """The object model the lift predictors use (the scan densified, kopt_gym.scanner): a link
+    sphere placed 0.3-2.5 mm into the true surface anywhere the camera saw is more than 0.5 mm
+    deeper than the model says in fewer places when points along edges are snapped onto their
+    faces than when they are kept as measured, on every object, and a sixth fewer pooled (on this
+    seed-10 reset: 18 / 4.4 / 9.7 % of places against 22 / 7.3 / 12.6 % for stapler / box /
+    bottle)."""
+    radius, rng = hand.FINGER_RADIUS, np.random.default_rng(10)
+    unseen = {None: [], 0.002: []}
+    for name in LIFT_OBJECTS:
+        env = _make(object=name)
+        env.reset(seed=10)
+        scan = env.object_scan.points
+        true = SurfacePoints.from_body(env.model, "object", spacing=0.002, rng=0)
+        seen = cKDTree(scan).query(true.points)[0] < 0.004
+        depth = rng.uniform(0.0003, 0.0025, seen.sum())
+        centres = true.points[seen] + true.normals[seen] * (radius - depth)[:, None]
+        true_depth = radius - surface_distance(env.model, centres)
+        for snap, share in unseen.items():
+            model = densify_surface(scan, 0.005, snap_distance=snap)
+            model_depth = radius - cKDTree(model).query(centres)[0]
+            share.append(np.mean(true_depth - model_depth > 0.0005))
+    snapped, kept = np.array(unseen[0.002]), np.array(unseen[None])
+    assert np.all(snapped < kept), (snapped, kept)
+    assert snapped.mean() < 0.85 * kept.mean(), (snapped, kept)
 
 
 def test_noiseless_scan_is_exact_and_the_partial_cloud_misses_the_bottom():

@@ -190,6 +190,53 @@ def test_densify_surface_follows_a_curved_face_where_a_plane_cuts_inside_it():
         densify_surface(points, 0.005, curvature_neighbours=5)
 
 
+def _box_edge_scan(seed: int) -> np.ndarray:
+    """Two faces of a box meeting at a convex edge along y (x = 6 cm, z = 0): the top (z = 0,
+    x <= 6 cm) and a side (x = 6 cm, z <= 0), each sampled every 5 mm with 1 mm jitter and 0.6
+    mm normal noise, as the lift scans' voxel points."""
+    rng = np.random.default_rng(seed)
+    cells = np.arange(0.0025, 0.04, 0.005)
+    top = np.stack(np.meshgrid(np.arange(0.0025, 0.06, 0.005), cells), -1).reshape(-1, 2)
+    top = top + rng.uniform(-0.001, 0.001, top.shape)
+    side = np.stack(np.meshgrid(cells, cells), -1).reshape(-1, 2)
+    side = side + rng.uniform(-0.001, 0.001, side.shape)
+    return np.concatenate([np.c_[top, rng.normal(0.0, 0.0006, len(top))],
+                           np.c_[0.06 + rng.normal(0.0, 0.0006, len(side)), side[:, 1],
+                                 -side[:, 0]]])  # fmt: skip
+
+
+def test_densify_surface_reaches_a_box_edge_on_its_faces():
+    """Points whose neighbours straddle an edge are not flat; snapped to the nearest flat
+    neighbour's plane they are splatted like the rest of their face, so the band along the edge
+    (where a link sinks unseen into a sparse model) gets over 3x the points of the model without
+    the snap (pooled over four scans), none of them more than 3 mm off the true faces. (On these
+    synthetic faces the band's points are not closer to the faces than without the snap; on the
+    lift scans the snap lowers where a link sinks unseen: tests/test_lift_scan.py.)"""
+
+    def distance_to_box(cloud):  # |signed distance| to the region x <= 6 cm, z <= 0, m
+        dx, dz = cloud[:, 0] - 0.06, cloud[:, 2]
+        inside = (dx <= 0) & (dz <= 0)
+        return np.abs(np.where(inside, np.maximum(dx, dz),
+                               np.hypot(np.maximum(dx, 0), np.maximum(dz, 0))))  # fmt: skip
+
+    def edge_band(cloud):  # within 6 mm of the edge, away from the cut ends
+        keep = (cloud[:, 0] > 0.054) & (cloud[:, 2] > -0.006)
+        return cloud[keep & (cloud[:, 1] > 0.005) & (cloud[:, 1] < 0.035)]
+
+    snapped, unsnapped = [], []
+    for seed in range(4):
+        points = _box_edge_scan(seed)
+        snapped.append(edge_band(densify_surface(points, 0.005)))
+        unsnapped.append(edge_band(densify_surface(points, 0.005, snap_distance=None)))
+    snapped, unsnapped = np.concatenate(snapped), np.concatenate(unsnapped)
+    assert len(snapped) > 3 * len(unsnapped)
+    assert distance_to_box(snapped).max() < 0.003
+    points = _box_edge_scan(0)
+    for bad in ({"snap_distance": 0.0}, {"normal_agreement": 2.0}, {"min_inliers": 5}):
+        with pytest.raises(InvalidArgumentError, match=next(iter(bad))):
+            densify_surface(points, 0.005, **bad)
+
+
 def test_bad_arguments_are_rejected(scene):
     model, data = scene
     with pytest.raises(InvalidArgumentError, match="fovy"):
