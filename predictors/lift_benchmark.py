@@ -7,7 +7,8 @@ over its 15 s from the tracked frames 0-1 and the recorded finger-link poses ``(
 object model every condition sees is the test lift's own pre-grasp scan (never the true shape),
 densified on its local surface patches, planes fitted to 12 neighbours bent by quadrics fitted
 to 30 (:func:`kopt_gym.scanner.densify_surface`: between the 5 mm voxels' points a 9 mm link
-would sink up to ~1.5 mm unseen, and a plane cuts inside a curved face); the optimiser keeps 1
+would sink up to ~1.5 mm unseen, and a plane cuts inside a curved face; points along edges are
+snapped onto their faces' planes, each quadric fitted to its own face); the optimiser keeps 1
 mm of link penetration, the sink of the squeezing hand (``KinematicConfig.allowance``), and
 after its swarm shrinks the correction towards no change while eq. (9) does not rise
 (``KinematicConfig.polish``, 5 rounds).
@@ -154,6 +155,10 @@ class LiftBenchConfig:
     # the points of each point's quadric fit, placing the splats on curved faces (the bottle's
     # side) instead of inside them; 0: on the plane of its 12 neighbours alone
     surface_curvature_neighbours: int = 30
+    # m: a point whose neighbours straddle an edge is densified on its nearest flat neighbour's
+    # plane if it lies this near it (densify_surface's snap_distance, about 3x the scan's
+    # normal noise); 0: kept as measured (each quadric is still fitted to its own face)
+    surface_snap_distance: float = 0.002
     # m: a squeezing hand sinks ~1 mm into the object it holds (MuJoCo's soft contacts: the true
     # poses of the recorded lifts reach 0.89-1.05 mm); the optimiser keeps that much and removes
     # only what lies deeper (KinematicConfig.allowance), instead of pushing a squeezed object out
@@ -197,7 +202,8 @@ class LiftBenchConfig:
             raise InvalidArgumentError(
                 f"surface_curvature_neighbours must be 0 (planes) or an int >= 6, got {curv!r}"
             )
-        for name in ("optimizer_allowance", "optimizer_tolerance", "surface_spacing"):
+        for name in ("optimizer_allowance", "optimizer_tolerance", "surface_spacing",
+                     "surface_snap_distance"):  # fmt: skip
             value = getattr(self, name)
             if not (isinstance(value, int | float) and np.isfinite(value) and value >= 0):
                 raise InvalidArgumentError(
@@ -685,13 +691,14 @@ def plot_error_curves(results: dict[str, dict[str, Any]], path) -> Any:
 def surface_points(episode: LiftEpisode, config: LiftBenchConfig) -> np.ndarray:
     """The object model ``(M, 3)`` (object frame, m) built from a lift's pre-grasp scan: the
     scanned points densified on their local surface patches (``config.surface_subdivisions``,
-    ``config.surface_curvature_neighbours``)."""
+    ``config.surface_curvature_neighbours``, ``config.surface_snap_distance``)."""
     points = episode.scan.points
     if config.surface_subdivisions == 1:
         return points
     curvature = config.surface_curvature_neighbours or None
     return densify_surface(points, config.surface_spacing, config.surface_subdivisions,
-                           curvature_neighbours=curvature)  # fmt: skip
+                           curvature_neighbours=curvature,
+                           snap_distance=config.surface_snap_distance or None)  # fmt: skip
 
 
 def _checker_and_links(test: LiftEpisode, config: LiftBenchConfig):

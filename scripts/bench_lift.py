@@ -215,8 +215,9 @@ def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
         kwargs["objects"] = tuple(args.objects)
     if args.conditions:
         kwargs["conditions"] = tuple(args.conditions)
-    for name in ("surface_subdivisions", "surface_curvature_neighbours", "optimizer_allowance",
-                 "optimizer_tolerance", "optimizer_seeds", "optimizer_polish"):  # fmt: skip
+    for name in ("surface_subdivisions", "surface_curvature_neighbours", "surface_snap_distance",
+                 "optimizer_allowance", "optimizer_tolerance", "optimizer_seeds",
+                 "optimizer_polish"):  # fmt: skip
         if getattr(args, name) is not None:
             kwargs[name] = getattr(args, name)
     # The KDE's own bandwidth selection (held-out rollouts of training lifts) is opt-in: it
@@ -350,6 +351,11 @@ def main(argv: list[str] | None = None) -> dict:
         "--surface-curvature-neighbours", type=int, default=None,
         help="points of the quadric each point's splats are laid on (default 30; 0: the plane "
              "of its 12 neighbours alone, the model before the quadric)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--surface-snap-distance", type=float, default=None,
+        help="m: a scanned point along an edge is densified on its nearest flat neighbour's "
+             "plane if this near it (default 0.002; 0: kept as measured)",
     )  # fmt: skip
     parser.add_argument(
         "--optimizer-allowance", type=float, default=None,

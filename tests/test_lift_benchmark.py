@@ -11,6 +11,7 @@ import pytest
 
 from kopt_gym.envs.lift.collect import collect_lifts
 from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.scanner import densify_surface
 from predictors.kde import KDEConfig
 from predictors.lift_benchmark import (
     LiftBenchConfig,
@@ -19,6 +20,7 @@ from predictors.lift_benchmark import (
     learned_predictors,
     pooled_scores,
     run_object,
+    surface_points,
 )
 
 
@@ -52,6 +54,9 @@ def test_config_refuses_unknown_names():
     for bad in (-1, 2.0, None, True):
         with pytest.raises(InvalidArgumentError, match="optimizer_polish"):
             LiftBenchConfig(optimizer_polish=bad)
+    for bad in (-0.001, float("nan"), None):
+        with pytest.raises(InvalidArgumentError, match="surface_snap_distance"):
+            LiftBenchConfig(surface_snap_distance=bad)
 
 
 def test_rollouts_on_several_swarm_seeds_pool_to_medians_and_the_deepest_penetration():
@@ -177,6 +182,23 @@ def test_the_papers_method_is_its_object_output_optimised_without_the_height_ter
     assert not kinematic.height_term and kinematic.allowance == config.optimizer_allowance
     assert kinematic.polish == 2
     assert "kde_object_opt" not in LiftBenchConfig().conditions  # not in the default run
+
+
+def test_the_object_model_snaps_edge_points_unless_told_not_to():
+    """``surface_points`` builds the checker's model with the config's snap distance; 0 keeps
+    the points along edges as measured (fewer splats), and the config key (the script's cache)
+    tells the two apart."""
+    episode = collect_lifts("box", 1, seed=0, physics="hidden")[0]
+    snapped = surface_points(episode, LiftBenchConfig())
+    kept = surface_points(episode, LiftBenchConfig(surface_snap_distance=0.0))
+    np.testing.assert_array_equal(snapped, densify_surface(episode.scan.points, 0.005))
+    np.testing.assert_array_equal(
+        kept, densify_surface(episode.scan.points, 0.005, snap_distance=None)
+    )
+    assert len(snapped) > len(kept)
+    assert dataclasses.asdict(LiftBenchConfig()) != dataclasses.asdict(
+        LiftBenchConfig(surface_snap_distance=0.0)
+    )
 
 
 def test_the_goal_lines_test_the_papers_output_against_its_optimised_form():
