@@ -39,12 +39,14 @@ Conditions:
 
 Per split and condition: the final-pose position (mm) and rotation (deg) error against the true
 pose, the eq. (10) error (``mean_err``, against the true trajectory; ``err_track`` against the
-tracked one, the paper's reference), the position error vs time, the lag (s) of the predicted
-behind the true trajectory by cross-correlation (:func:`lag_seconds`), penetrations of the finger
-links into the object at the predicted poses measured with MuJoCo's geom distances on the true
-shape (:class:`kopt_gym.envs.lift.contact.LinkPenetrationProbe`, never the optimiser's points),
-and for the physics conditions ``held_s``, the longest time every link touched the simulated
-object (the recorded lifts hold it for ``held_s_true``).
+tracked one, the paper's reference) and its parts over the 15 s (``mean_pos_mm``,
+``mean_rot_deg``, and ``mean_rot_sym_deg``, blind to a spin about the bottle's axis: eq. (10)
+counts that spin, which no finger can feel), the position error vs time, the lag (s) of the
+predicted behind the true trajectory by cross-correlation (:func:`lag_seconds`), penetrations of
+the finger links into the object at the predicted poses measured with MuJoCo's geom distances on
+the true shape (:class:`kopt_gym.envs.lift.contact.LinkPenetrationProbe`, never the optimiser's
+points), and for the physics conditions ``held_s``, the longest time every link touched the
+simulated object (the recorded lifts hold it for ``held_s_true``).
 
 The optimised conditions are stochastic: the swarm's random stream changes which correction a
 step gets, and the open loop carries it forward, so one split's eq. (10) error can differ several
@@ -69,7 +71,7 @@ from kopt_gym.collision import CollisionChecker, LinkSpheres
 from kopt_gym.envs.lift import hand
 from kopt_gym.envs.lift.collect import LiftEpisode, collect_lifts, hidden_physics
 from kopt_gym.envs.lift.contact import LinkPenetrationProbe
-from kopt_gym.envs.lift.objects import LIFT_OBJECTS
+from kopt_gym.envs.lift.objects import LIFT_OBJECTS, check_object
 from kopt_gym.envs.lift.scene import TABLE_HEIGHT
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.scanner import densify_surface
@@ -119,7 +121,8 @@ LEARNED = ("kde", "kde_opt", "kde_opt_height", "kde_clean", "kde_clean_opt", "kd
            "kde_object_opt")  # fmt: skip
 OPTIMISED = ("kde_opt", "kde_opt_height", "kde_clean_opt", "kde_object_opt")
 PHYSICS = ("physics_default", "physics_tuned")
-METRICS = ("final_pos_mm", "final_rot_deg", "mean_err", "err_track", "lag_s", "penetration_mm")
+METRICS = ("final_pos_mm", "final_rot_deg", "mean_err", "mean_pos_mm", "mean_rot_deg",
+           "mean_rot_sym_deg", "err_track", "lag_s", "penetration_mm")  # fmt: skip
 DT = 1 / 30
 
 
@@ -254,10 +257,18 @@ def _score(test: LiftEpisode, pred: np.ndarray, probe: LinkPenetrationProbe) -> 
     traj = test.trajectory
     true = traj.object_pose
     penetration = probe.measure(pred, traj.finger_pose)
+    axis = check_object(traj.object_name).symmetry_axis
     return {
         "final_pos_mm": float(metrics.position_error_mm(true[-1], pred[-1])),
         "final_rot_deg": float(metrics.rotation_error_deg(true[-1], pred[-1])),
         "mean_err": float(metrics.pose_l1_error(true, pred)),
+        # eq. (10)'s two parts over the 15 s: position (mm) and rotation (deg), the latter also
+        # blind to a spin about the object's symmetry axis (the bottle's; others: the same)
+        "mean_pos_mm": float(np.mean(metrics.position_error_mm(true, pred))),
+        "mean_rot_deg": float(np.mean(metrics.rotation_error_deg(true, pred))),
+        "mean_rot_sym_deg": float(
+            np.mean(metrics.symmetric_rotation_error_deg(true, pred, axis, head_tail=False))
+        ),
         "err_track": float(metrics.pose_l1_error(traj.tracked_object_pose, pred)),
         "lag_s": lag_seconds(true, pred),
         "penetration_mm": float(np.median(penetration[traj.contact]))

@@ -247,6 +247,17 @@ def _fmt(summary: dict, key: str, digits: int) -> str:
     return f"{text} [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]" if ci else text
 
 
+def _parts(summary: dict) -> str:
+    """eq. (10)'s parts: mean position error (mm) / rotation error (deg), and in brackets the
+    rotation blind to a spin about a symmetry axis where the object has one (results written
+    before Dec 20 have neither: "-")."""
+    if "mean_pos_mm" not in summary:
+        return "-"
+    text = f"{summary['mean_pos_mm']:.1f} / {summary['mean_rot_deg']:.1f}"
+    sym = summary["mean_rot_sym_deg"]
+    return text if sym == summary["mean_rot_deg"] else f"{text} ({sym:.1f})"
+
+
 def swarm_spread(result: dict) -> dict[str, tuple[float, float]]:
     """Per optimised condition run on several swarm seeds: the median and the maximum over the
     splits of (largest / smallest eq. (10) error of the split's rollouts)."""
@@ -271,14 +282,15 @@ def tables(results: dict, config: LiftBenchConfig) -> str:
             f"{held_true[len(held_true) // 2]:.1f} s median)",
             "",
             "| condition | final pos mm [95% CI] | final rot deg | eq. (10) vs true | vs tracked "
-            "| lag s | penetration mm median / max | held s (min) |",
-            "|---|---|---|---|---|---|---|---|",
+            "| mean pos mm / rot deg (sym.) | lag s | penetration mm median / max | held s (min) |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for name, s in result["conditions"].items():
             held = "-" if s["held_s"] is None else f"{s['held_s']:.1f} ({s['held_s_min']:.1f})"
             lines.append(
                 f"| {name} | {_fmt(s, 'final_pos_mm', 1)} | {s['final_rot_deg']:.1f} | "
-                f"{_fmt(s, 'mean_err', 3)} | {s['err_track']:.3f} | {s['lag_s']:+.2f} | "
+                f"{_fmt(s, 'mean_err', 3)} | {s['err_track']:.3f} | {_parts(s)} | "
+                f"{s['lag_s']:+.2f} | "
                 f"{s['penetration_mm']:.2f} / {s['penetration_max_mm_all']:.2f} | {held} |"
             )
         spread = swarm_spread(result)

@@ -9,12 +9,15 @@ import time
 import numpy as np
 import pytest
 
+from kopt_gym import geometry
 from kopt_gym.envs.lift.collect import collect_lifts
+from kopt_gym.envs.lift.contact import LinkPenetrationProbe
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.scanner import densify_surface
 from predictors.kde import KDEConfig
 from predictors.lift_benchmark import (
     LiftBenchConfig,
+    _score,
     goals,
     lag_seconds,
     learned_predictors,
@@ -182,6 +185,21 @@ def test_the_papers_method_is_its_object_output_optimised_without_the_height_ter
     assert not kinematic.height_term and kinematic.allowance == config.optimizer_allowance
     assert kinematic.polish == 2
     assert "kde_object_opt" not in LiftBenchConfig().conditions  # not in the default run
+
+
+def test_the_score_splits_eq10_into_position_and_rotation_and_forgives_a_spin_on_the_bottle():
+    """A prediction that spins the bottle 10 deg about its axis is off by 10 deg of rotation and
+    not at all without the spin (its symmetry axis); the same spin of the box is not forgiven."""
+    for name, forgiven in (("bottle", True), ("box", False)):
+        episode = collect_lifts(name, 1, seed=0, physics="hidden")[0]
+        true = episode.trajectory.object_pose
+        turn = [np.cos(np.radians(5.0)), 0.0, 0.0, np.sin(np.radians(5.0)), 0.0, 0.0, 0.0]
+        pred = geometry.compose(true, np.array(turn))  # the same pose turned about its body z
+        score = _score(episode, pred, LinkPenetrationProbe(name))
+        assert score["mean_pos_mm"] == pytest.approx(0.0, abs=1e-9)
+        assert score["mean_rot_deg"] == pytest.approx(10.0, abs=1e-6)
+        assert score["mean_rot_sym_deg"] == pytest.approx(0.0 if forgiven else 10.0, abs=1e-4)
+        assert score["mean_err"] > 0.05  # eq. (10) counts the spin either way
 
 
 def test_the_object_model_snaps_edge_points_unless_told_not_to():

@@ -27,6 +27,8 @@ class LiftObject:
         grasp_height: (low, high) fingertip height above the table top.
         grasp_offset: (low, high) offset of the grasp centre along the object's x axis.
         height: overall height.
+        symmetry_axis: body-frame axis the shape is a body of revolution about (a spin about it
+            changes nothing one can see or touch), or None.
     """
 
     name: str
@@ -36,6 +38,7 @@ class LiftObject:
     grasp_height: tuple[float, float]
     grasp_offset: tuple[float, float]
     height: float
+    symmetry_axis: tuple[float, float, float] | None = None
 
 
 LIFT_OBJECTS: dict[str, LiftObject] = {
@@ -46,7 +49,14 @@ LIFT_OBJECTS: dict[str, LiftObject] = {
     "box": LiftObject("box", "scene_box.xml", 0.05, 0.0225, (0.045, 0.07), (-0.008, 0.008), 0.1),
     # the palm's lower face must clear the top: tips at least 6.6 cm up
     "bottle": LiftObject(
-        "bottle", "scene_bottle.xml", 0.07, 0.03, (0.068, 0.09), (-0.004, 0.004), 0.14
+        "bottle",
+        "scene_bottle.xml",
+        0.07,
+        0.03,
+        (0.068, 0.09),
+        (-0.004, 0.004),
+        0.14,
+        symmetry_axis=(0.0, 0.0, 1.0),  # three coaxial cylinders: body, shoulder, neck
     ),
 }
 
