@@ -257,18 +257,20 @@ def _score(test: LiftEpisode, pred: np.ndarray, probe: LinkPenetrationProbe) -> 
     traj = test.trajectory
     true = traj.object_pose
     penetration = probe.measure(pred, traj.finger_pose)
+    # eq. (10)'s two parts per frame: position (mm) and rotation (deg), the latter also blind
+    # to a spin about the object's symmetry axis (the bottle's; without one: the same)
+    pos_mm = metrics.position_error_mm(true, pred)  # (T,)
+    rot_deg = metrics.rotation_error_deg(true, pred)  # (T,)
     axis = check_object(traj.object_name).symmetry_axis
+    rot_sym_deg = rot_deg if axis is None else metrics.symmetric_rotation_error_deg(
+        true, pred, axis, head_tail=False)  # fmt: skip
     return {
-        "final_pos_mm": float(metrics.position_error_mm(true[-1], pred[-1])),
-        "final_rot_deg": float(metrics.rotation_error_deg(true[-1], pred[-1])),
+        "final_pos_mm": float(pos_mm[-1]),
+        "final_rot_deg": float(rot_deg[-1]),
         "mean_err": float(metrics.pose_l1_error(true, pred)),
-        # eq. (10)'s two parts over the 15 s: position (mm) and rotation (deg), the latter also
-        # blind to a spin about the object's symmetry axis (the bottle's; others: the same)
-        "mean_pos_mm": float(np.mean(metrics.position_error_mm(true, pred))),
-        "mean_rot_deg": float(np.mean(metrics.rotation_error_deg(true, pred))),
-        "mean_rot_sym_deg": float(
-            np.mean(metrics.symmetric_rotation_error_deg(true, pred, axis, head_tail=False))
-        ),
+        "mean_pos_mm": float(np.mean(pos_mm)),
+        "mean_rot_deg": float(np.mean(rot_deg)),
+        "mean_rot_sym_deg": float(np.mean(rot_sym_deg)),
         "err_track": float(metrics.pose_l1_error(traj.tracked_object_pose, pred)),
         "lag_s": lag_seconds(true, pred),
         "penetration_mm": float(np.median(penetration[traj.contact]))
@@ -276,7 +278,7 @@ def _score(test: LiftEpisode, pred: np.ndarray, probe: LinkPenetrationProbe) -> 
         else 0.0,
         "penetration_p95_mm": float(np.percentile(penetration, 95)),
         "penetration_max_mm": float(penetration.max()),
-        "pos_mm_curve": metrics.position_error_mm(true, pred).tolist(),
+        "pos_mm_curve": pos_mm.tolist(),
     }
 
 
