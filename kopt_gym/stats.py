@@ -44,7 +44,11 @@ def median_ci(values, confidence: float = 0.95, n_resamples: int = 4000,
 
 def paired_tests(a, b) -> dict[str, float]:
     """Two-sided tests that paired samples ``a`` and ``b`` differ: Wilcoxon signed-rank and
-    the paired t-test; also the median of ``b - a`` and the share of pairs with ``b < a``."""
+    the paired t-test; also the median of ``b - a`` and the share of pairs with ``b < a``.
+
+    Differences that are one constant shift (equal to rounding) have no variance: the t
+    statistic is infinite and ``paired_t_p`` is its limit, 0 (scipy's value for an exactly
+    constant shift, which it returns with a precision-loss warning)."""
     x, y = _sample(a, "a"), _sample(b, "b")
     if x.shape != y.shape:
         raise InvalidArgumentError(f"paired samples need equal sizes, got {x.size} and {y.size}")
@@ -53,6 +57,8 @@ def paired_tests(a, b) -> dict[str, float]:
     if x.size < 2 or np.all(diff == 0):
         return {**out, "wilcoxon_p": 1.0, "paired_t_p": 1.0}
     out["wilcoxon_p"] = float(stats.wilcoxon(x, y).pvalue)
+    if np.all(np.isfinite(diff)) and np.ptp(diff) <= 1e-12 * np.max(np.abs(diff)):
+        return {**out, "paired_t_p": 0.0}
     t = stats.ttest_rel(x, y).pvalue
     out["paired_t_p"] = float(t) if math.isfinite(t) else 1.0
     return out

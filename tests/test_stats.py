@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 from scipy import stats as scipy_stats
@@ -40,6 +42,14 @@ def test_paired_tests_see_a_consistent_small_drop_that_an_unpaired_test_misses()
 
 def test_degenerate_and_bad_samples():
     assert paired_tests([1.0, 2.0], [1.0, 2.0])["wilcoxon_p"] == 1.0
+    # a constant shift (0.1 off by rounding): no variance, the t-test's limit, and no warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        shift = paired_tests([0.4, 0.5, 0.6, 0.7], [0.3, 0.4, 0.5, 0.6])
+    assert shift["paired_t_p"] == 0.0 and shift["share_lower"] == 1.0
+    with warnings.catch_warnings():  # scipy's own value for an exact shift (it warns)
+        warnings.simplefilter("ignore")
+        assert scipy_stats.ttest_rel([1.0, 2, 3], [0.0, 1, 2]).pvalue == 0.0
     assert unpaired_t([1.0], [2.0]) == 1.0
     with pytest.raises(InvalidArgumentError, match="equal sizes"):
         paired_tests([1.0, 2.0], [1.0])
