@@ -180,6 +180,14 @@ class LiftBenchConfig:
     # split by the median over the R rollouts (the deepest penetration of any of them for the
     # maxima) and keeps each rollout's error under "swarm_mean_err". 1: one rollout, the seed's.
     optimizer_seeds: int = 1
+    # The optimiser's rotation weight (KinematicConfig.c_quaternion, its direction weight kept
+    # at 0.3 of it), for every object; the default is the push's 25 (a rotation costs as much
+    # as the translation of a point 1.25 cm from the origin). None: per object, 2 c_position
+    # times the object's grasp half-width, so a rotation that moves the finger contacts by d
+    # costs as much as a translation by d (stapler 36, box 45, bottle 60). Dec 20, seeds 1-2
+    # over five swarm seeds (README): None removes the bottle's loss from the optimiser and
+    # narrows the swarm spread, but halves the stapler's gain; not the default.
+    optimizer_c_quaternion: float | None = 25.0
 
     def __post_init__(self) -> None:
         unknown = set(self.conditions) - set(CONDITIONS)
@@ -221,6 +229,13 @@ class LiftBenchConfig:
                 raise InvalidArgumentError(
                     f"{name} must be an int >= {low} ({meaning}), got {value!r}"
                 )
+        weight = self.optimizer_c_quaternion
+        if weight is not None and (isinstance(weight, bool) or not isinstance(weight, int | float)
+                                   or not (np.isfinite(weight) and weight >= 0)):  # fmt: skip
+            raise InvalidArgumentError(
+                f"optimizer_c_quaternion must be None (per object, from its grasp half-width) or "
+                f"a finite number >= 0, got {weight!r}"
+            )
         if not self.surface_spacing > 0:
             raise InvalidArgumentError("surface_spacing must be > 0 m (the scans' voxel size)")
         if self.splits is not None and not all(0 <= s < self.episodes for s in self.splits):
@@ -229,6 +244,12 @@ class LiftBenchConfig:
     @property
     def split_indices(self) -> tuple[int, ...]:
         return tuple(range(self.episodes)) if self.splits is None else tuple(self.splits)
+
+    def rotation_weight(self, object_name: str) -> float:
+        """The optimiser's ``c_quaternion`` for ``object_name`` (see ``optimizer_c_quaternion``)."""
+        if self.optimizer_c_quaternion is not None:
+            return float(self.optimizer_c_quaternion)
+        return 2.0 * KinematicConfig().c_position * check_object(object_name).grasp_half_width
 
 
 def lag_seconds(
@@ -393,7 +414,7 @@ def clean_lift(episode: LiftEpisode, config: LiftBenchConfig) -> np.ndarray:
     """The lift's tracked poses ``(T, 7)`` cleaned by eq. (9) (height term off) against its
     links, on the cloud scanned in that lift."""
     checker, links = _checker_and_links(episode, config)
-    cleaner = _optimizer(checker, links, config, height_term=False)
+    cleaner = _optimizer(checker, links, config, False, episode.trajectory.object_name)
     return cleaner.clean_track_links(
         episode.trajectory.tracked_object_pose, episode.trajectory.link_poses
     )
@@ -722,10 +743,12 @@ def _checker_and_links(test: LiftEpisode, config: LiftBenchConfig):
     return checker, LinkSpheres(test.link_spheres)
 
 
-def _optimizer(checker, links, config: LiftBenchConfig, height_term: bool):
+def _optimizer(checker, links, config: LiftBenchConfig, height_term: bool, object_name: str):
+    weight = config.rotation_weight(object_name)
     kinematic = KinematicConfig(height_term=height_term, tolerance=config.optimizer_tolerance,
                                 allowance=config.optimizer_allowance,
-                                polish=config.optimizer_polish)  # fmt: skip
+                                polish=config.optimizer_polish, c_quaternion=weight,
+                                c_direction_quaternion=0.3 * weight)  # fmt: skip
     return KinematicOptimizer(checker, kinematic, rng=config.seed, links=links)
 
 
@@ -752,6 +775,18 @@ def _fixed(kde: KDEPredictor, **changes: Any) -> KDEConfig:
 _CLEAN_CACHE: dict = {}
 
 
+def _clean_key(object_name: str, config: LiftBenchConfig) -> tuple:
+    """What the cleaned training tracks depend on: the data seed, the object model and the
+    optimiser (two configs differing only there share no cleaned labels in one process)."""
+    model = tuple(
+        getattr(config, f.name)
+        for f in dataclasses.fields(config)
+        if f.name.startswith(("surface_", "optimizer_")) and f.name != "optimizer_seeds"
+    )
+    return (object_name, config.seed, config.contact_margin, model,
+            config.rotation_weight(object_name))  # fmt: skip
+
+
 def learned_predictors(
     object_name: str,
     train: list[LiftEpisode],
@@ -767,8 +802,9 @@ def learned_predictors(
     lift, ``clean_cache``). ``kde_clean`` keeps ``kde``'s window and bandwidths, so the
     conditions differ only in the treatment (as the push benchmark).
     """
-    cache = _CLEAN_CACHE.setdefault((object_name, config.seed), {}) if clean_cache is None else (
-        clean_cache)  # fmt: skip
+    if clean_cache is None:
+        clean_cache = _CLEAN_CACHE.setdefault(_clean_key(object_name, config), {})
+    cache = clean_cache
     trajs = [e.trajectory for e in train]
     checker, links = _checker_and_links(test, config)
     labels = [_cleaned(e, config, cache) for e in train]
@@ -777,9 +813,11 @@ def learned_predictors(
     )
     out: dict[str, MotionPredictor] = {"kde": kde}
     if "kde_opt" in wanted:
-        out["kde_opt"] = kde.with_optimizer(_optimizer(checker, links, config, False))
+        out["kde_opt"] = kde.with_optimizer(_optimizer(checker, links, config, False, object_name))
     if "kde_opt_height" in wanted:
-        out["kde_opt_height"] = kde.with_optimizer(_optimizer(checker, links, config, True))
+        out["kde_opt_height"] = kde.with_optimizer(
+            _optimizer(checker, links, config, True, object_name)
+        )
     if wanted & {"kde_clean", "kde_clean_opt"}:
         cleaned = [dataclasses.replace(t, tracked_object_pose=c)
                    for t, c in zip(trajs, labels, strict=True)]  # fmt: skip
@@ -787,7 +825,9 @@ def learned_predictors(
             cleaned, cleaned=labels
         )
         out["kde_clean"] = kde_clean
-        out["kde_clean_opt"] = kde_clean.with_optimizer(_optimizer(checker, links, config, False))
+        out["kde_clean_opt"] = kde_clean.with_optimizer(
+            _optimizer(checker, links, config, False, object_name)
+        )
     if wanted & {"kde_object", "kde_object_opt"}:
         kde_object = KDEPredictor(
             object_name,
@@ -797,7 +837,7 @@ def learned_predictors(
         ).fit(trajs, cleaned=labels)
         out["kde_object"] = kde_object
         if "kde_object_opt" in wanted:
-            optimizer = _optimizer(checker, links, config, False)
+            optimizer = _optimizer(checker, links, config, False, object_name)
             out["kde_object_opt"] = kde_object.with_optimizer(optimizer)
     return out
 
@@ -811,7 +851,7 @@ def lag_sweep(
     and cleaned tracks if collected already (:func:`collect_object`)."""
     if lifts is None:
         episodes = collect_lifts(object_name, config.episodes, config.seed, physics="hidden")
-        cache = _CLEAN_CACHE.setdefault((object_name, config.seed), {})
+        cache = _CLEAN_CACHE.setdefault(_clean_key(object_name, config), {})
     else:
         episodes, cache = lifts.episodes, lifts.cleaned
     probe = LinkPenetrationProbe(object_name)

@@ -24,6 +24,7 @@ import json
 import os
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -209,6 +210,23 @@ def _load(path: Path, key: dict):
     return saved["result"] if saved.get("config") == key else None
 
 
+class _RotationWeight(NamedTuple):
+    """``--optimizer-c-quaternion``: a number, or None for 'per-object'."""
+
+    weight: float | None
+
+    @classmethod
+    def parse(cls, text: str) -> _RotationWeight:
+        if text == "per-object":
+            return cls(None)
+        try:
+            return cls(float(text))
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected a number or 'per-object', got {text!r}"
+            ) from None
+
+
 def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
     kwargs = {"seed": args.seed}
     if args.objects:
@@ -220,6 +238,8 @@ def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
                  "optimizer_polish"):  # fmt: skip
         if getattr(args, name) is not None:
             kwargs[name] = getattr(args, name)
+    if args.optimizer_c_quaternion is not None:
+        kwargs["optimizer_c_quaternion"] = args.optimizer_c_quaternion.weight
     # The KDE's own bandwidth selection (held-out rollouts of training lifts) is opt-in: it
     # multiplies the fitting cost, and the default run must fit 15 min on 2 cores.
     if not args.select_bandwidths:
@@ -368,6 +388,11 @@ def main(argv: list[str] | None = None) -> dict:
         "--surface-snap-distance", type=float, default=None,
         help="m: a scanned point along an edge is densified on its nearest flat neighbour's "
              "plane if this near it (default 0.002; 0: kept as measured)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--optimizer-c-quaternion", type=_RotationWeight.parse, default=None, metavar="C",
+        help="the optimiser's rotation weight for every object (default 25), or 'per-object': "
+             "2000 x each object's grasp half-width in m (stapler 36, box 45, bottle 60)",
     )  # fmt: skip
     parser.add_argument(
         "--optimizer-allowance", type=float, default=None,

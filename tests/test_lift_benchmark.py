@@ -18,6 +18,7 @@ from predictors.kde import KDEConfig
 from predictors.lift_benchmark import (
     LiftBenchConfig,
     _score,
+    clean_lift,
     goals,
     lag_seconds,
     learned_predictors,
@@ -60,6 +61,30 @@ def test_config_refuses_unknown_names():
     for bad in (-0.001, float("nan"), None):
         with pytest.raises(InvalidArgumentError, match="surface_snap_distance"):
             LiftBenchConfig(surface_snap_distance=bad)
+    for bad in (-1.0, float("inf"), True, "25"):
+        with pytest.raises(InvalidArgumentError, match="optimizer_c_quaternion"):
+            LiftBenchConfig(optimizer_c_quaternion=bad)
+
+
+def test_the_optimisers_rotation_weight_can_follow_each_objects_grasp_width():
+    """The default weight is the push's 25 for every object; per object (None) a rotation that
+    moves the finger contacts (the grasp half-width from the origin) by d costs as much as a
+    translation by d. On a recorded bottle lift the cleaner with the bottle's weight (60) turns
+    the tracked poses far less than with 25, and moves them a little more instead."""
+    names = ("stapler", "box", "bottle")
+    assert [LiftBenchConfig().rotation_weight(name) for name in names] == [25.0] * 3
+    per_object = LiftBenchConfig(optimizer_c_quaternion=None)
+    weights = {name: per_object.rotation_weight(name) for name in names}
+    assert weights == pytest.approx({"stapler": 36.0, "box": 45.0, "bottle": 60.0})
+    episode = collect_lifts("bottle", 1, seed=0, physics="hidden")[0]
+    tracked = episode.trajectory.tracked_object_pose
+    turned, moved = {}, {}
+    for weight in (None, 25.0):
+        cleaned = clean_lift(episode, LiftBenchConfig(optimizer_c_quaternion=weight))
+        turned[weight] = np.degrees(np.mean(geometry.rotation_error(tracked, cleaned)))
+        moved[weight] = 1e3 * np.mean(np.linalg.norm(cleaned[:, 4:] - tracked[:, 4:], axis=1))
+    assert turned[None] < 0.5 * turned[25.0], turned  # measured 0.32 vs 1.38 deg
+    assert moved[25.0] < moved[None] < 2 * moved[25.0], moved  # 1.82 vs 2.34 mm
 
 
 def test_rollouts_on_several_swarm_seeds_pool_to_medians_and_the_deepest_penetration():
