@@ -186,7 +186,8 @@ class LiftBenchConfig:
     # times the object's grasp half-width, so a rotation that moves the finger contacts by d
     # costs as much as a translation by d (stapler 36, box 45, bottle 60). Dec 20, seeds 1-2
     # over five swarm seeds (README): None removes the bottle's loss from the optimiser and
-    # narrows the swarm spread, but halves the stapler's gain; not the default.
+    # narrows the swarm spread, but shrinks the stapler's gain (its kde_opt 0.055 -> 0.064,
+    # 0.048 -> 0.056); not the default.
     optimizer_c_quaternion: float | None = 25.0
 
     def __post_init__(self) -> None:
@@ -783,8 +784,7 @@ def _clean_key(object_name: str, config: LiftBenchConfig) -> tuple:
         for f in dataclasses.fields(config)
         if f.name.startswith(("surface_", "optimizer_")) and f.name != "optimizer_seeds"
     )
-    return (object_name, config.seed, config.contact_margin, model,
-            config.rotation_weight(object_name))  # fmt: skip
+    return (object_name, config.seed, config.contact_margin, model)
 
 
 def learned_predictors(

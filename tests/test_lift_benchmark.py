@@ -17,6 +17,7 @@ from kopt_gym.scanner import densify_surface
 from predictors.kde import KDEConfig
 from predictors.lift_benchmark import (
     LiftBenchConfig,
+    _clean_key,
     _score,
     clean_lift,
     goals,
@@ -85,6 +86,12 @@ def test_the_optimisers_rotation_weight_can_follow_each_objects_grasp_width():
         moved[weight] = 1e3 * np.mean(np.linalg.norm(cleaned[:, 4:] - tracked[:, 4:], axis=1))
     assert turned[None] < 0.5 * turned[25.0], turned  # measured 0.32 vs 1.38 deg
     assert moved[25.0] < moved[None] < 2 * moved[25.0], moved  # 1.82 vs 2.34 mm
+    # cleaned labels are cached per process: a changed weight must not reuse them, a changed
+    # condition list or number of swarm seeds may
+    assert _clean_key("bottle", per_object) != _clean_key("bottle", LiftBenchConfig())
+    assert _clean_key("bottle", LiftBenchConfig()) == _clean_key(
+        "bottle", LiftBenchConfig(conditions=("kde",), optimizer_seeds=3)
+    )
 
 
 def test_rollouts_on_several_swarm_seeds_pool_to_medians_and_the_deepest_penetration():
