@@ -250,7 +250,7 @@ class LiftBenchConfig:
         """The optimiser's ``c_quaternion`` for ``object_name`` (see ``optimizer_c_quaternion``)."""
         if self.optimizer_c_quaternion is not None:
             return float(self.optimizer_c_quaternion)
-        return 2.0 * KinematicConfig().c_position * check_object(object_name).grasp_half_width
+        return 2.0 * KinematicConfig.c_position * check_object(object_name).grasp_half_width
 
 
 def lag_seconds(

@@ -24,7 +24,6 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -210,21 +209,16 @@ def _load(path: Path, key: dict):
     return saved["result"] if saved.get("config") == key else None
 
 
-class _RotationWeight(NamedTuple):
+def _rotation_weight(text: str) -> float | None:
     """``--optimizer-c-quaternion``: a number, or None for 'per-object'."""
-
-    weight: float | None
-
-    @classmethod
-    def parse(cls, text: str) -> _RotationWeight:
-        if text == "per-object":
-            return cls(None)
-        try:
-            return cls(float(text))
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"expected a number or 'per-object', got {text!r}"
-            ) from None
+    if text == "per-object":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a number or 'per-object', got {text!r}"
+        ) from None
 
 
 def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
@@ -238,8 +232,7 @@ def config_from_args(args: argparse.Namespace) -> LiftBenchConfig:
                  "optimizer_polish"):  # fmt: skip
         if getattr(args, name) is not None:
             kwargs[name] = getattr(args, name)
-    if args.optimizer_c_quaternion is not None:
-        kwargs["optimizer_c_quaternion"] = args.optimizer_c_quaternion.weight
+    kwargs["optimizer_c_quaternion"] = args.optimizer_c_quaternion
     # The KDE's own bandwidth selection (held-out rollouts of training lifts) is opt-in: it
     # multiplies the fitting cost, and the default run must fit 15 min on 2 cores.
     if not args.select_bandwidths:
@@ -390,7 +383,8 @@ def main(argv: list[str] | None = None) -> dict:
              "plane if this near it (default 0.002; 0: kept as measured)",
     )  # fmt: skip
     parser.add_argument(
-        "--optimizer-c-quaternion", type=_RotationWeight.parse, default=None, metavar="C",
+        "--optimizer-c-quaternion", type=_rotation_weight, metavar="C",
+        default=LiftBenchConfig.optimizer_c_quaternion,
         help="the optimiser's rotation weight for every object (default 25), or 'per-object': "
              "2000 x each object's grasp half-width in m (stapler 36, box 45, bottle 60)",
     )  # fmt: skip
