@@ -17,7 +17,13 @@ report's model is evaluated too, as in its Figs. 9-15):
 * ``mlp_palm_unroll``: + unrolled multi-step training (noise kept);
 * ``mlp_palm_unroll_vt``: + joint velocities and actuator targets as inputs;
 * the data-size curve: ``mlp_palm_unroll_vt`` on the first 0.1 M and 1 M training pairs (the
-  full set is the 10 M run); block and pen: ``mlp_report`` and ``mlp_palm_unroll_vt``.
+  full set is the 10 M run); block and pen: ``mlp_report`` and ``mlp_palm_unroll_vt``;
+* ``frame_regressor``: the object's palm-frame pose from the current reading alone
+  (:class:`predictors.frame_regressor.FrameRegressor`; no previous pose, so no drift), and
+  ``mlp_fused``: ``mlp_palm_unroll_vt`` pulled towards it each step
+  (:class:`predictors.fused_estimator.FusedEstimator`), fitted in the same job as the full
+  ``mlp_palm_unroll_vt`` (every object): the regressor on the training rows less a tenth of
+  their episodes, the gains on that tenth.
 
 Every condition trains for the same number of iterations (50k by default, half the report's
 100k, to keep the run practical on two cores) on the same number of (pair, step) evaluations
@@ -54,6 +60,7 @@ __all__ = [
     "QUICK",
     "MLP_CONDITIONS",
     "BEST",
+    "FUSED",
     "jobs",
     "run_job",
     "run_jobs",
@@ -75,6 +82,7 @@ MLP_CONDITIONS: dict[str, dict[str, Any]] = {
     "mlp_palm_unroll_vt": dict(_UNROLLED, extras=("velocities", "targets")),
 }
 BEST = "mlp_palm_unroll_vt"  # the configuration of the data-size curve and the other objects
+FUSED = ("frame_regressor", "mlp_fused")  # fitted in BEST's full-data job
 BASELINES = ("constant", "rigid_grasp", "linear", "poly2", "poly3", "poly4", "poly5")
 
 
@@ -88,6 +96,7 @@ class Settings:
     episodes: int  # held-out episodes evaluated per object
     sizes: tuple[int, ...]  # training pairs of the data-size curve (besides the full set)
     scaling_pairs: int  # pairs per worker count of the 1-vs-2-worker collection measurement
+    frame_iterations: int = 20_000  # the per-frame regressor's Adam steps (1024 rows each)
     latency_calls: int = 1000
     latency_repeats: int = 7
 
@@ -97,7 +106,7 @@ DEFAULT = Settings(pairs={"egg": 10_000_000, "block": 1_000_000, "pen": 1_000_00
                    scaling_pairs=20_000)  # fmt: skip
 QUICK = Settings(pairs={"egg": 20_000, "block": 8_000, "pen": 8_000}, iterations=600,
                  early=200, episodes=30, sizes=(8_000,), scaling_pairs=1_500,
-                 latency_calls=300, latency_repeats=3)  # fmt: skip
+                 frame_iterations=300, latency_calls=300, latency_repeats=3)  # fmt: skip
 
 
 def size_label(pairs: int) -> str:
@@ -119,6 +128,7 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
     for obj, path in data.items():
         names = list(MLP_CONDITIONS) if obj == "egg" else ["mlp_report", BEST]
         for name in names:
+            fused = settings.frame_iterations if name == BEST else 0
             evaluate = [settings.iterations]
             if name == "mlp_report":
                 evaluate.insert(0, settings.early)
@@ -126,8 +136,8 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
                                  run=str(out / obj / name),
                                  model=model_options(name, settings.iterations),
                                  iterations=settings.iterations, evaluate=evaluate,
-                                 train_pairs=None, seed=seed,
-                                 episodes=settings.episodes))  # fmt: skip
+                                 train_pairs=None, seed=seed, episodes=settings.episodes,
+                                 fused=fused))  # fmt: skip
         if obj == "egg":
             for pairs in settings.sizes:
                 label = f"{BEST}_{size_label(pairs)}"
@@ -146,7 +156,8 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
     def cost(job: dict) -> float:
         if job["kind"] == "baselines":
             return 1.5 if job["object"] == "egg" else 0.5
-        return 2.0 + (job["object"] == "egg") if job["model"].get("unroll", 1) > 1 else 1.0
+        extra = (job["object"] == "egg") + bool(job.get("fused"))
+        return 2.0 + extra if job["model"].get("unroll", 1) > 1 else 1.0
 
     return sorted(out_jobs, key=lambda j: -cost(j))
 
@@ -160,10 +171,30 @@ def model_files(job: dict) -> dict[str, Path]:
     if job["kind"] == "baselines":
         return {name: Path(job["run"]) / f"{name}.npz" for name in BASELINES}
     final = job["evaluate"][-1]
-    return {
+    files = {
         (job["name"] if it == final else f"{job['name']}@{it // 1000}k"): _checkpoint(job, it)
         for it in job["evaluate"]
     }
+    if job.get("fused"):
+        files.update({name: Path(job["run"]) / f"{name}.npz" for name in FUSED})
+    return files
+
+
+def _fit_fused(job: dict, train: np.ndarray) -> None:
+    """The per-frame regressor and the fused estimator on ``train`` rows (see the module)."""
+    from predictors.frame_regressor import FrameRegressor
+    from predictors.fused_estimator import FusedEstimator
+    from predictors.pose_estimator import load_estimator
+
+    files = model_files(job)
+    if all(files[name].is_file() for name in FUSED):
+        return
+    base = load_estimator(_checkpoint(job, job["iterations"]))
+    frame = FrameRegressor(HAND_OBJECTS[job["object"]].symmetry_axis,
+                           iterations=job["fused"], seed=job["seed"], threads=1)  # fmt: skip
+    fused = FusedEstimator(base, frame, seed=job["seed"]).fit(job["data"], train)
+    frame.save(files["frame_regressor"])
+    fused.save(files["mlp_fused"])
 
 
 def _evaluate_context(job: dict):
@@ -221,6 +252,8 @@ def run_job(job: dict) -> dict[str, Any]:
             train_run(job["data"], run, job["model"], job["iterations"], checkpoint_every=every,
                       eval_every=min(1000, every), seed=job["seed"], resume=True,
                       train_pairs=job["train_pairs"], progress=False, device="cpu")  # fmt: skip
+        if job.get("fused"):
+            _fit_fused(job, train)
     else:
         run.mkdir(parents=True, exist_ok=True)
         _fit_baselines(job, train)
@@ -236,6 +269,8 @@ def run_job(job: dict) -> dict[str, Any]:
         result["curve_pos_mm"] = error_curve(episodes, open_loop)
         result["file"] = str(path)
         result["train_seconds"] = float(getattr(estimator, "train_seconds", 0.0))
+        if isinstance(getattr(estimator, "tuning", None), list):  # the fused gains' grid
+            result["gains"] = [estimator.position_gain, estimator.rotation_gain]
         models[name] = result
     out = {"job": to_jsonable(job), "models": models, "fit_seconds": fitted - start,
            "eval_seconds": time.perf_counter() - fitted, "episodes": len(episodes),

@@ -43,6 +43,8 @@ ESTIMATOR_KINDS = {
     "constant_pose": "baselines.hand_regressors:ConstantPose",
     "rigid_grasp": "baselines.hand_regressors:RigidGrasp",
     "hand_regression": "baselines.hand_regressors:RegressionEstimator",
+    "frame_regressor": "predictors.frame_regressor:FrameRegressor",
+    "fused_estimator": "predictors.fused_estimator:FusedEstimator",
 }
 _WIDTHS = {"joints": N_JOINTS, "velocities": N_JOINTS, "targets": N_ACTUATORS}
 

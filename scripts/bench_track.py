@@ -6,8 +6,10 @@ Pipeline (each stage reuses what exists, so a rerun resumes; see predictors/hand
    this run (--scaling PAIRS, 0 to skip);
 2. the MLP conditions (the report's one-step model, palm-frame 6-D input with a geodesic loss,
    + noise injection, + unrolled training, + joint velocities and actuator targets), the
-   data-size curve (0.1 M / 1 M / 10 M pairs) and the baselines (constant, rigid grasp, linear,
-   polynomial 2-5) on the same training rows, as jobs run on --workers processes or Ray actors;
+   per-frame regressor (the palm-frame pose from the current reading alone) and the last MLP
+   pulled towards it each step (mlp_fused), the data-size curve (0.1 M / 1 M / 10 M pairs) and
+   the baselines (constant, rigid grasp, linear, polynomial 2-5) on the same training rows, as
+   jobs run on --workers processes or Ray actors;
 3. evaluation on held-out episodes, dropped ones counted up to their drop: 100 steps open loop
    from the true first pose and one-step teacher-forced; position (mm), symmetry-aware rotation
    (deg; symmetry axis for egg and pen, full rotation for the block), full rotation (deg) and
@@ -211,7 +213,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     def ordered(models: dict) -> dict:
         """The report's model first, then the conditions in order, sizes, baselines."""
-        order = [*hb.MLP_CONDITIONS, *hb.BASELINES]
+        order = [*hb.MLP_CONDITIONS, *hb.FUSED, *hb.BASELINES]
 
         def key(name: str) -> tuple:
             base = name.split("@")[0]
@@ -232,7 +234,7 @@ def main(argv: list[str] | None = None) -> dict:
             estimator = load_estimator(files["egg"][name])
             latency_ms[name] = latency(estimator, episodes, settings.latency_repeats,
                                        settings.latency_calls)  # fmt: skip
-        finals = [n for n in results["egg"] if n in hb.MLP_CONDITIONS]
+        finals = [n for n in results["egg"] if n in (*hb.MLP_CONDITIONS, "mlp_fused")]
         best = min(finals, key=lambda n: results["egg"][n]["pos_mm"]["100"]["median"])
         batched = batched_cost(load_estimator(files["egg"][best]), episodes)
         env_ms = env_step_ms(HAND_ENV_ID, args.seed, repeats=settings.latency_repeats)
@@ -280,9 +282,17 @@ def main(argv: list[str] | None = None) -> dict:
                  ("mlp_palm_unroll_vt", "mlp_palm_unroll")):  # fmt: skip
         tests[f"{a} vs {b}"] = paired_test(egg[a]["pos_mm"]["100"]["values"],
                                            egg[b]["pos_mm"]["100"]["values"])  # fmt: skip
-    print("\n### paired tests (egg, position at t=100, Wilcoxon signed-rank)\n")
+    for metric in ("pos_mm", "rot_sym_deg"):  # the fused estimate against its base
+        key = f"mlp_fused vs {hb.BEST}" + ("" if metric == "pos_mm" else " (rot_sym deg)")
+        tests[key] = paired_test(egg["mlp_fused"][metric]["100"]["values"],
+                                 egg[hb.BEST][metric]["100"]["values"])  # fmt: skip
+    print("\n### paired tests (egg, position at t=100 unless said, Wilcoxon signed-rank)\n")
     for k, v in tests.items():
-        print(f"- {k}: median difference {v['median_diff']:+.2f} mm, p = {v['p']:.2g}")
+        unit = "deg" if k.endswith("deg)") else "mm"
+        print(f"- {k}: median difference {v['median_diff']:+.2f} {unit}, p = {v['p']:.2g}")
+    gains = {obj: results[obj]["mlp_fused"].get("gains") for obj in args.objects}
+    print("fused gains (position, rotation per step, chosen on held-out training episodes): "
+          + ", ".join(f"{obj} {g}" for obj, g in gains.items()))  # fmt: skip
 
     # goals
     b = egg[best]
@@ -331,6 +341,7 @@ def main(argv: list[str] | None = None) -> dict:
         "iterations": [settings.early, settings.iterations],
         "data_size": {str(k): v for k, v in size_rows.items()},
         "paired_tests": tests,
+        "fused_gains": gains,
         "collection": collection,
         "scaling": scaling,
         "settings": hb.dataclasses.asdict(settings),

@@ -25,7 +25,11 @@ def test_cli_collects_trains_evaluates_and_writes_the_documented_json(tmp_path, 
     ])  # fmt: skip
     saved = json.loads((tmp_path / "out.json").read_text())
     models = saved["models"]
-    assert set(models) == {*hb.MLP_CONDITIONS, *hb.BASELINES}  # 8k-pair size > the data: skipped
+    # the 8k-pair size is more than the data: skipped
+    assert set(models) == {*hb.MLP_CONDITIONS, *hb.FUSED, *hb.BASELINES}
+    gains = saved["fused_gains"]["egg"]
+    assert len(gains) == 2 and all(0 <= g <= 1 for g in gains)
+    assert f"mlp_fused vs {hb.BEST} (rot_sym deg)" in saved["paired_tests"]
     for name, m in models.items():
         for metric in ("pos_mm", "rot_deg", "rot_sym_deg", "adds_mm"):
             assert set(m[metric]) == {"1", "10", "50", "100"}, (name, metric)

@@ -18,6 +18,7 @@ from baselines.hand_regressors import (
 )
 from kopt_gym.errors import CheckpointError, InvalidArgumentError, NotFittedError
 from kopt_gym.hand_observer import HandTrackingObserver
+from predictors.frame_regressor import FrameRegressor
 from predictors.mlp import MLPPredictor
 from predictors.pose_estimator import HandReading, InHandEstimator, load_estimator
 
@@ -36,6 +37,7 @@ ESTIMATORS = {
         iterations=30,
         device="cpu",
     ),  # fmt: skip
+    "frame_regressor": lambda: FrameRegressor(hidden=(16,), iterations=30),
 }
 
 

@@ -1,0 +1,359 @@
+"""A per-frame in-hand pose regressor: the object's pose in the palm from one hand reading.
+
+The recurrent estimators (the MLP of :mod:`predictors.mlp`, the regressions) move the previous
+estimate by a predicted change, so their error only grows (open loop). :class:`FrameRegressor`
+reads no previous pose: an MLP maps the current reading (joint angles, joint velocities and the
+actuator targets: a position servo's error is the load on its joint, a proxy for the contact
+forces) to the object's position (m) and orientation in the palm frame. Its error does not grow
+with time, but each estimate is noisy; :class:`predictors.fused_estimator.FusedEstimator` pulls a
+recurrent estimate towards it (a complementary filter).
+
+For an object symmetric about a body axis (egg, pen) the spin about that axis is not
+observable, and the regressor predicts the axis only (``(3,)`` unit, palm frame; the loss
+``1 - |cos|`` between the predicted and the true axis, blind to head and tail); the pose it
+returns keeps the previous estimate's spin (the smallest rotation that carries the previous axis
+onto the predicted one). Otherwise it predicts the continuous 6-D rotation (Zhou et al. 2019)
+with a chordal loss on the Gram-Schmidt rotation matrix.
+
+Written by hand (torch for training, numpy for inference) because no library fits a network to
+this target structure; the forward pass is three matrix products.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kopt_gym import quaternion as Q
+from kopt_gym.errors import DatasetError, InvalidArgumentError
+from kopt_gym.hand_kinematics import PalmKinematics, shadow_palm
+from kopt_gym.hand_pairs import PairDataset
+from predictors.checkpoint import load_checkpoint, save_checkpoint
+from predictors.pose_estimator import HandReading, InHandEstimator
+
+__all__ = ["FrameRegressor", "pull_towards", "matrix_to_quaternion"]
+
+_VERSION = 1
+_FIELDS = ("joints", "velocities", "targets", "object")
+
+
+def matrix_to_quaternion(m: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``(..., 4) [w x y z]`` (``w >= 0``) of rotation matrices ``(..., 3, 3)``
+    (Shepperd's method: the largest of the four squared components sets the branch)."""
+    m = np.asarray(m, dtype=np.float64)
+    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
+    cands = np.stack(
+        [
+            np.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
+                      m[..., 1, 0] - m[..., 0, 1]], -1),
+            np.stack([m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - tr,
+                      m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
+            np.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0],
+                      1 + 2 * m[..., 1, 1] - tr, m[..., 1, 2] + m[..., 2, 1]], -1),
+            np.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0],
+                      m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - tr], -1),
+        ],
+        -2,
+    )  # fmt: skip  # (..., 4, 4): row k is 4 q_k q, largest where q_k is
+    diag = np.stack([1 + tr, 1 + 2 * m[..., 0, 0] - tr, 1 + 2 * m[..., 1, 1] - tr,
+                     1 + 2 * m[..., 2, 2] - tr], -1)  # fmt: skip  # 4 q_k^2
+    best = np.argmax(diag, axis=-1)[..., None, None]
+    q = np.take_along_axis(cands, np.broadcast_to(best, (*best.shape[:-2], 1, 4)), -2)[..., 0, :]
+    return Q.canonical(q / np.linalg.norm(q, axis=-1, keepdims=True))
+
+
+def _sixd_to_matrix(six):
+    """Gram-Schmidt rotation matrices ``(..., 3, 3)`` of 6-D vectors (numpy or torch)."""
+    xp = Q._xp(six)
+    a, b = six[..., :3], six[..., 3:6]
+    a = a / ((a * a).sum(-1, keepdims=True) + 1e-12) ** 0.5
+    b = b - (a * b).sum(-1, keepdims=True) * a
+    b = b / ((b * b).sum(-1, keepdims=True) + 1e-12) ** 0.5
+    c = Q._cross(a, b)
+    return xp.stack([a, b, c], axis=-1)
+
+
+def pull_towards(
+    state: np.ndarray,
+    position: np.ndarray,
+    rotation: np.ndarray,
+    position_gain: float,
+    rotation_gain: float,
+    symmetry_axis: Sequence[float] | None,
+) -> np.ndarray:
+    """Palm-frame poses ``(B, 7)`` moved a share of the way towards per-frame estimates.
+
+    ``state`` ``(B, 7)`` palm-frame poses; ``position`` ``(B, 3)`` m; ``rotation`` ``(B, 3)``
+    the body's symmetry axis in the palm frame (with ``symmetry_axis``) or ``(B, 4)`` a
+    quaternion. Gains in [0, 1]: 0 keeps ``state``, 1 takes the estimate (with a symmetry axis
+    the spin about it stays ``state``'s).
+    """
+    x = (1.0 - position_gain) * state[:, 4:] + position_gain * position
+    q = state[:, :4]
+    if symmetry_axis is not None:
+        a = Q.rotate(q, np.asarray(symmetry_axis, dtype=float))
+        b = rotation * np.sign((rotation * a).sum(-1, keepdims=True) + 1e-300)  # head/tail
+        c = np.cross(a, b)
+        s = np.linalg.norm(c, axis=-1, keepdims=True)
+        angle = np.arctan2(s, (a * b).sum(-1, keepdims=True))
+        turn = np.where(s > 1e-12, c / np.maximum(s, 1e-300), 0.0) * angle * rotation_gain
+        q = Q.multiply(Q.from_rotvec(turn), q)
+    else:
+        d = Q.canonical(Q.multiply(rotation, Q.conjugate(q)))  # world-side turn q -> rotation
+        q = Q.multiply(Q.from_rotvec(Q.to_rotvec(d) * rotation_gain), q)
+    return np.concatenate([Q.normalize(q), x], axis=-1)
+
+
+class FrameRegressor(InHandEstimator):
+    """The object's palm-frame pose from the current hand reading alone (see the module).
+
+    Args:
+        symmetry_axis: the object's symmetry axis in its body frame (``(0, 0, 1)`` for the egg
+            and pen of :data:`kopt_gym.envs.shadow_hand.HAND_OBJECTS`), or None (block).
+        hidden: hidden layer widths (tanh).
+        iterations: Adam steps of ``batch_size`` rows; lr ``lr`` with a cosine decay.
+        seed: initial weights and batch order.
+        threads: torch CPU threads while fitting (None: torch's default).
+        progress: show a tqdm bar while fitting.
+        kinematics: the palm's kinematic chain (default the Shadow hand's).
+    """
+
+    name = "frame_regressor"
+    kind = "frame_regressor"
+    requires = ("velocities", "targets")
+
+    def __init__(
+        self,
+        symmetry_axis: Sequence[float] | None = (0.0, 0.0, 1.0),
+        hidden: Sequence[int] = (512, 512),
+        iterations: int = 20_000,
+        batch_size: int = 1024,
+        lr: float = 1e-3,
+        seed: int = 0,
+        threads: int | None = None,
+        progress: bool = False,
+        kinematics: PalmKinematics | None = None,
+    ) -> None:
+        if symmetry_axis is not None:
+            axis = np.asarray(symmetry_axis, dtype=float)
+            if axis.shape != (3,) or not np.isfinite(axis).all() or not np.linalg.norm(axis) > 0:
+                raise InvalidArgumentError(
+                    f"symmetry_axis must be a non-zero 3-vector or None, got {symmetry_axis!r}"
+                )
+            symmetry_axis = tuple(float(v) for v in axis / np.linalg.norm(axis))
+        hidden = tuple(int(h) for h in hidden)
+        if not hidden or min(hidden) < 1:
+            raise InvalidArgumentError(f"hidden={hidden}; pass one or more positive widths")
+        for name, value in (("iterations", iterations), ("batch_size", batch_size)):
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise InvalidArgumentError(f"{name}={value!r}; pass a positive integer")
+        if not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
+            raise InvalidArgumentError(f"lr={lr!r}; pass a positive number")
+        self.symmetry_axis = symmetry_axis
+        self.hidden = hidden
+        self.iterations, self.batch_size, self.lr = int(iterations), int(batch_size), float(lr)
+        self.seed, self.threads, self.progress = int(seed), threads, progress
+        self.kinematics = kinematics if kinematics is not None else shadow_palm()
+        self._weights: list[np.ndarray] | None = None
+        self._norm: dict[str, np.ndarray] = {}
+        self.history: list[float] = []
+
+    @property
+    def rotation_dim(self) -> int:
+        return 3 if self.symmetry_axis is not None else 6
+
+    @property
+    def is_fitted(self) -> bool:
+        return self._weights is not None
+
+    # -- data ---------------------------------------------------------------------------------
+
+    @staticmethod
+    def _inputs(reading: HandReading) -> np.ndarray:
+        return np.concatenate([reading.joints, reading.velocities, reading.targets], axis=-1)
+
+    def _read(self, data: Any, rows: np.ndarray | None) -> dict[str, np.ndarray]:
+        if isinstance(data, (str, os.PathLike)):
+            with PairDataset.open(data) as ds:
+                return self._read(ds, rows)
+        if isinstance(data, PairDataset):
+            if not data.has_extras:
+                raise DatasetError(
+                    f"{data.path} has no joint velocities / actuator targets, which the frame "
+                    "regressor reads; collect it again with scripts/collect_hand.py"
+                )
+            rows = np.arange(len(data)) if rows is None else np.sort(np.asarray(rows))
+            return data.read(rows, fields=_FIELDS)
+        if isinstance(data, Mapping):
+            missing = [k for k in _FIELDS if k not in data]
+            if missing:
+                raise InvalidArgumentError(
+                    f"pair arrays lack {missing}; pass a PairDataset or a dict with {_FIELDS}"
+                )
+            n = len(data["joints"])
+            rows = np.arange(n) if rows is None else np.asarray(rows)
+            return {k: np.asarray(data[k])[rows] for k in _FIELDS}
+        raise InvalidArgumentError(
+            f"data is a {type(data).__name__}; pass a PairDataset, its path or a dict of arrays"
+        )
+
+    def _labels(self, joints: np.ndarray, objects: np.ndarray) -> np.ndarray:
+        """Targets ``(N, 3 + rotation_dim)``: palm-frame position (m) and axis / 6-D rotation."""
+        rel = Q.relative(self.kinematics.poses(joints.astype(np.float64)), objects)
+        if self.symmetry_axis is not None:
+            rot = Q.rotate(rel[:, :4], np.asarray(self.symmetry_axis))
+        else:
+            rot = Q.to_sixd(rel[:, :4])
+        return np.concatenate([rel[:, 4:], rot], axis=-1)
+
+    # -- fitting ------------------------------------------------------------------------------
+
+    def fit(self, data: Any, rows: np.ndarray | None = None) -> FrameRegressor:
+        """Fit on hand pairs (their ``joints``, ``velocities``, ``targets`` and ``object``: the
+        reading and the pose at the same step); ``rows`` of them (all if None)."""
+        import torch
+
+        pairs = self._read(data, rows)
+        reading = HandReading(pairs["joints"], pairs["velocities"], pairs["targets"])
+        reading.check(self.requires, (len(pairs["joints"]),))
+        x = self._inputs(reading).astype(np.float32)
+        y = self._labels(pairs["joints"], pairs["object"]).astype(np.float32)
+        finite = np.isfinite(x).all(1) & np.isfinite(y).all(1)
+        x, y = x[finite], y[finite]
+        if len(x) < 2:
+            raise InvalidArgumentError(f"{len(x)} finite pairs to fit on; pass more rows")
+        x_mean, x_std = x.mean(0), x.std(0) + 1e-6
+        pos_std = y[:, :3].std(0) + 1e-6
+        self._norm = {"x_mean": x_mean, "x_std": x_std, "pos_std": pos_std}
+        threads = torch.get_num_threads()
+        if self.threads is not None:
+            torch.set_num_threads(int(self.threads))
+        try:
+            self._train(torch, (x - x_mean) / x_std, y, pos_std)
+        finally:
+            torch.set_num_threads(threads)
+        return self
+
+    def _train(self, torch, x: np.ndarray, y: np.ndarray, pos_std: np.ndarray) -> None:
+        torch.manual_seed(self.seed)
+        widths = (x.shape[1], *self.hidden, 3 + self.rotation_dim)
+        layers: list[Any] = []
+        for i in range(len(widths) - 1):
+            layers.append(torch.nn.Linear(widths[i], widths[i + 1]))
+            if i < len(widths) - 2:
+                layers.append(torch.nn.Tanh())
+        net = torch.nn.Sequential(*layers)
+        opt = torch.optim.Adam(net.parameters(), lr=self.lr)
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, self.iterations)
+        xt, yt = torch.from_numpy(x), torch.from_numpy(y)
+        scale = torch.from_numpy(pos_std)
+        rng = np.random.default_rng(self.seed)
+        bar = None
+        if self.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=self.iterations, unit="it", desc="frame regressor", dynamic_ncols=True)
+        self.history = []
+        for it in range(self.iterations):
+            batch = torch.from_numpy(rng.integers(0, len(xt), self.batch_size))
+            out, target = net(xt[batch]), yt[batch]
+            loss = torch.nn.functional.smooth_l1_loss(out[:, :3], target[:, :3] / scale)
+            loss = loss + self._rotation_loss(torch, out[:, 3:], target[:, 3:])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            if it % 100 == 0 or it == self.iterations - 1:
+                self.history.append(float(loss.detach()))
+            if bar is not None:
+                bar.update()
+        if bar is not None:
+            bar.close()
+        self._weights = [p.detach().numpy().astype(np.float64).copy() for p in net.parameters()]
+
+    def _rotation_loss(self, torch, out, target):
+        if self.symmetry_axis is not None:  # 1 - |cos| of the axes, blind to head and tail
+            a = torch.nn.functional.normalize(out, dim=-1)
+            return (1.0 - (a * target).sum(-1).abs()).mean()
+        r_hat, r = _sixd_to_matrix(out), _sixd_to_matrix(target)
+        return ((r_hat - r) ** 2).sum((-2, -1)).mean() / 8.0  # chordal, 1 at 90 deg about one axis
+
+    # -- inference ----------------------------------------------------------------------------
+
+    def palm_estimate(self, reading: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Per-frame estimates for readings ``(B, ...)``: palm-frame position ``(B, 3)`` (m) and
+        the symmetry axis ``(B, 3)`` (unit) or the orientation quaternion ``(B, 4)``."""
+        self._require_fitted()
+        reading = HandReading.coerce(reading)
+        if reading.joints.ndim != 2:
+            raise InvalidArgumentError(
+                f"readings must be batched (B, 24); got joints of shape {reading.joints.shape}"
+            )
+        reading.check(self.requires)
+        h = (self._inputs(reading) - self._norm["x_mean"]) / self._norm["x_std"]
+        w = self._weights
+        for i in range(0, len(w) - 2, 2):
+            h = np.tanh(h @ w[i].T + w[i + 1])
+        out = h @ w[-2].T + w[-1]
+        position = out[:, :3] * self._norm["pos_std"]
+        if self.symmetry_axis is not None:
+            rot = out[:, 3:] / (np.linalg.norm(out[:, 3:], axis=-1, keepdims=True) + 1e-300)
+        else:
+            rot = matrix_to_quaternion(_sixd_to_matrix(out[:, 3:]))
+        return position, rot
+
+    def predict_batch(self, previous, current, object_prev: np.ndarray) -> np.ndarray:
+        """The per-frame pose at ``current`` ``(B, 7)``; ``object_prev`` gives only the spin
+        about a symmetry axis (and NaN rows stay NaN)."""
+        current = HandReading.coerce(current)
+        op = np.asarray(object_prev, dtype=np.float64)
+        if op.ndim != 2 or op.shape[1] != 7:
+            raise InvalidArgumentError(f"object_prev must have shape (B, 7), got {op.shape}")
+        current.check(self.requires, (len(op),))
+        position, rotation = self.palm_estimate(current)
+        palm = self.kinematics.poses(current.joints)
+        state = Q.relative(palm, op)
+        with np.errstate(invalid="ignore"):
+            return Q.compose(palm, pull_towards(state, position, rotation, 1.0, 1.0,
+                                                self.symmetry_axis))  # fmt: skip
+
+    # -- files --------------------------------------------------------------------------------
+
+    def config(self) -> dict[str, Any]:
+        return {
+            "symmetry_axis": None if self.symmetry_axis is None else list(self.symmetry_axis),
+            "hidden": list(self.hidden), "iterations": self.iterations,
+            "batch_size": self.batch_size, "lr": self.lr, "seed": self.seed,
+        }  # fmt: skip
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The fitted state as named arrays (weights, normalisation, palm kinematics)."""
+        self._require_fitted()
+        out = {f"w{i}": w for i, w in enumerate(self._weights)}
+        out.update({f"norm_{k}": v for k, v in self._norm.items()})
+        out.update({f"kin_{k}": v for k, v in self.kinematics.state().items()})
+        return out
+
+    @classmethod
+    def from_arrays(cls, config: Mapping[str, Any], arrays: Mapping[str, np.ndarray]):
+        kin = PalmKinematics.from_state(
+            {k[4:]: v for k, v in arrays.items() if k.startswith("kin_")}
+        )
+        out = cls(**config, kinematics=kin)
+        n = sum(1 for k in arrays if k[0] == "w" and k[1:].isdigit())
+        out._weights = [np.asarray(arrays[f"w{i}"], dtype=np.float64) for i in range(n)]
+        out._norm = {k[5:]: np.asarray(v) for k, v in arrays.items() if k.startswith("norm_")}
+        return out
+
+    def save(self, path: str | os.PathLike) -> Path:
+        return save_checkpoint(path, self.kind, _VERSION, self.config(), self.arrays())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> FrameRegressor:
+        config, arrays = load_checkpoint(path, cls.kind, _VERSION)
+        return cls.from_arrays(config, arrays)

@@ -1,0 +1,230 @@
+"""A recurrent in-hand estimate pulled towards a per-frame one each step (complementary filter).
+
+A recurrent estimator (the MLP) is precise from step to step but drifts; the per-frame
+:class:`predictors.frame_regressor.FrameRegressor` does not drift but is noisy. Each step
+:class:`FusedEstimator` takes the recurrent estimate, expresses it in the palm frame, and moves
+it a share ``position_gain`` of the way to the per-frame position and ``rotation_gain`` of the
+geodesic way to the per-frame orientation (for a symmetric object: to its axis, keeping the
+spin). The gains are chosen on episodes held out from the per-frame regressor's fit
+(:meth:`FusedEstimator.fit`), by the open-loop error at ``horizon`` steps.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kopt_gym import metrics
+from kopt_gym import quaternion as Q
+from kopt_gym.errors import InvalidArgumentError, NotFittedError
+from kopt_gym.hand_pairs import PairDataset
+from predictors.checkpoint import load_checkpoint, save_checkpoint
+from predictors.frame_regressor import FrameRegressor, pull_towards
+from predictors.pose_estimator import HandReading, InHandEstimator, load_estimator
+
+__all__ = ["FusedEstimator", "GAINS"]
+
+GAINS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)  # grid of each gain (1: the frame alone)
+_VERSION = 1
+
+
+def _check_gain(name: str, value: float | None) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+        raise InvalidArgumentError(f"{name}={value!r}; pass a share in [0, 1] (or None: fit it)")
+    return float(value)
+
+
+class FusedEstimator(InHandEstimator):
+    """A fitted recurrent estimator corrected towards a per-frame regressor (see the module).
+
+    Args:
+        base: the recurrent estimator (fitted: e.g. an ``MLPPredictor``).
+        frame: the per-frame regressor (fitted or not: :meth:`fit` fits it).
+        position_gain, rotation_gain: shares in [0, 1] per step, or None to choose them in
+            :meth:`fit` from :data:`GAINS`.
+        tune_fraction: share of the fit rows' episodes held out to choose the gains.
+        horizon: the open-loop step whose median error the gains minimise (position / 10 mm +
+            symmetry-aware rotation / 5.7 deg, the in-hand benchmark's goals as units).
+    """
+
+    name = "fused"
+    kind = "fused_estimator"
+
+    def __init__(
+        self,
+        base: InHandEstimator,
+        frame: FrameRegressor,
+        position_gain: float | None = None,
+        rotation_gain: float | None = None,
+        tune_fraction: float = 0.1,
+        horizon: int = 100,
+        seed: int = 0,
+    ) -> None:
+        if not isinstance(base, InHandEstimator) or isinstance(base, FusedEstimator):
+            raise InvalidArgumentError(
+                f"base is a {type(base).__name__}; pass a fitted recurrent InHandEstimator"
+            )
+        if not isinstance(frame, FrameRegressor):
+            raise InvalidArgumentError(f"frame is a {type(frame).__name__}; pass a FrameRegressor")
+        if not 0 < tune_fraction < 1:
+            raise InvalidArgumentError(f"tune_fraction={tune_fraction}; pass a share in (0, 1)")
+        if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
+            raise InvalidArgumentError(f"horizon={horizon!r}; pass a positive step count")
+        self.base, self.frame = base, frame
+        self.position_gain = _check_gain("position_gain", position_gain)
+        self.rotation_gain = _check_gain("rotation_gain", rotation_gain)
+        self.tune_fraction, self.horizon, self.seed = float(tune_fraction), int(horizon), seed
+        self.requires = tuple(sorted(set(base.requires) | set(frame.requires)))
+        self.tuning: list[dict[str, float]] = []
+
+    @property
+    def is_fitted(self) -> bool:
+        return (
+            self.base.is_fitted
+            and self.frame.is_fitted
+            and self.position_gain is not None
+            and self.rotation_gain is not None
+        )
+
+    # -- fitting ------------------------------------------------------------------------------
+
+    def fit(self, data: Any, rows: np.ndarray | None = None) -> FusedEstimator:
+        """Fit the per-frame regressor on ``rows`` of ``data`` (a PairDataset or its path) less
+        ``tune_fraction`` of their episodes, and choose the unset gains on those episodes.
+
+        The base must be fitted already (on the same rows, or fewer: episodes it trained on
+        flatter it during the choice, which then leans towards it)."""
+        from predictors.hand_evaluation import held_out_episodes
+
+        if not self.base.is_fitted:
+            raise NotFittedError(
+                f"the base {type(self.base).__name__} is not fitted; fit or load it first"
+            )
+        if isinstance(data, (str, os.PathLike)):
+            with PairDataset.open(data) as ds:
+                return self.fit(ds, rows)
+        if not isinstance(data, PairDataset):
+            raise InvalidArgumentError(
+                f"data is a {type(data).__name__}; pass a PairDataset (episodes are needed)"
+            )
+        rows = np.arange(len(data)) if rows is None else np.sort(np.asarray(rows, np.int64))
+        ids = data.episode_ids[rows]
+        episodes = np.unique(ids)
+        n_tune = max(1, int(round(self.tune_fraction * len(episodes))))
+        if len(episodes) < 2:
+            raise InvalidArgumentError("fit rows hold fewer than 2 episodes; pass more rows")
+        tune_eps = np.random.default_rng(self.seed).choice(episodes, n_tune, replace=False)
+        is_tune = np.isin(ids, tune_eps)
+        if not self.frame.is_fitted:
+            self.frame.fit(data, rows[~is_tune])
+        if self.position_gain is None or self.rotation_gain is None:
+            self.choose_gains(held_out_episodes(data, rows[is_tune], self.horizon, limit=500))
+        return self
+
+    def choose_gains(self, episodes) -> tuple[float, float]:
+        """Set the unset gains to the grid point with the least median open-loop error at
+        ``horizon`` on ``episodes`` (:class:`predictors.hand_evaluation.Episodes`, ones the
+        frame regressor did not see); the whole grid goes to ``self.tuning``."""
+        pos_grid = GAINS if self.position_gain is None else (self.position_gain,)
+        rot_grid = GAINS if self.rotation_gain is None else (self.rotation_gain,)
+        t = min(self.horizon, episodes.poses.shape[1] - 1)
+        alive = episodes.lengths >= t
+        if not alive.any():
+            raise InvalidArgumentError(f"no tuning episode lasts {t} steps; pass more episodes")
+        truth = episodes.poses[alive, t]
+        axis = self.frame.symmetry_axis
+        self.tuning = []
+        for pg, rg in itertools.product(pos_grid, rot_grid):
+            est = self._track_gains(episodes, pg, rg, t)[alive]
+            pos = metrics.position_error_mm(truth, est)
+            rot = metrics.symmetric_rotation_error_deg(truth, est, axis)
+            bad = ~np.isfinite(pos) | ~np.isfinite(rot)
+            pos, rot = np.where(bad, np.inf, pos), np.where(bad, np.inf, rot)
+            score = float(np.median(pos / 10.0 + rot / 5.7))
+            self.tuning.append({
+                "position_gain": pg, "rotation_gain": rg, "score": score,
+                "pos_mm": float(np.median(pos)), "rot_sym_deg": float(np.median(rot)),
+            })  # fmt: skip
+        best = min(self.tuning, key=lambda r: r["score"])
+        self.position_gain, self.rotation_gain = best["position_gain"], best["rotation_gain"]
+        return self.position_gain, self.rotation_gain
+
+    def _track_gains(self, episodes, pg: float, rg: float, steps: int) -> np.ndarray:
+        """Open-loop estimates ``(E, 7)`` at ``steps`` with the given gains."""
+        hands = episodes.hands
+        pose = episodes.poses[:, 0].copy()
+        with np.errstate(invalid="ignore", over="ignore"):
+            for t in range(1, steps + 1):
+                pose = self._step(hands.take((slice(None), t - 1)), hands.take((slice(None), t)),
+                                  pose, pg, rg)  # fmt: skip
+        return pose
+
+    # -- inference ----------------------------------------------------------------------------
+
+    def _step(self, previous, current, object_prev, pg: float, rg: float) -> np.ndarray:
+        nxt = self.base.predict_batch(previous, current, object_prev)
+        if pg == 0 and rg == 0:
+            return nxt
+        current = HandReading.coerce(current)
+        finite = np.isfinite(current.joints).all(-1)
+        joints = np.where(finite[:, None], current.joints, 0.0)
+        reading = HandReading(joints, *(np.nan_to_num(a) for a in current[1:]))
+        position, rotation = self.frame.palm_estimate(reading)
+        palm = self.frame.kinematics.poses(joints)
+        state = pull_towards(Q.relative(palm, nxt), position, rotation, pg, rg,
+                             self.frame.symmetry_axis)  # fmt: skip
+        out = Q.compose(palm, state)
+        out[~finite] = np.nan
+        return out
+
+    def predict_batch(self, previous, current, object_prev: np.ndarray) -> np.ndarray:
+        self._require_fitted()
+        prev, cur = HandReading.coerce(previous), HandReading.coerce(current)
+        op = np.asarray(object_prev, dtype=np.float64)
+        if op.ndim != 2 or op.shape[1] != 7:
+            raise InvalidArgumentError(f"object_prev must have shape (B, 7), got {op.shape}")
+        cur.check(self.requires, (len(op),))
+        with np.errstate(invalid="ignore"):
+            return self._step(prev, cur, op, self.position_gain, self.rotation_gain)
+
+    # -- files (the base is stored inside, as its own checkpoint's bytes) ------------------
+
+    def save(self, path: str | os.PathLike) -> Path:
+        self._require_fitted()
+        path = Path(path)
+        suffix = ".npz" if hasattr(self.base, "kind") else ".pt"  # the MLP writes torch files
+        with tempfile.TemporaryDirectory() as tmp:
+            base_file = self.base.save(Path(tmp) / f"base{suffix}")
+            base_bytes = np.frombuffer(Path(base_file).read_bytes(), dtype=np.uint8)
+        config = {
+            "position_gain": self.position_gain, "rotation_gain": self.rotation_gain,
+            "tune_fraction": self.tune_fraction, "horizon": self.horizon, "seed": self.seed,
+            "frame": self.frame.config(), "base_suffix": suffix, "tuning": self.tuning,
+        }  # fmt: skip
+        arrays = {f"frame_{k}": v for k, v in self.frame.arrays().items()}
+        arrays["base_bytes"] = base_bytes
+        return save_checkpoint(path, self.kind, _VERSION, json.loads(json.dumps(config)), arrays)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> FusedEstimator:
+        config, arrays = load_checkpoint(path, cls.kind, _VERSION)
+        frame = FrameRegressor.from_arrays(
+            config["frame"], {k[6:]: v for k, v in arrays.items() if k.startswith("frame_")}
+        )
+        with tempfile.TemporaryDirectory() as tmp:
+            base_file = Path(tmp) / f"base{config['base_suffix']}"
+            with open(base_file, "wb") as f:
+                f.write(arrays["base_bytes"].tobytes())
+            base = load_estimator(base_file)
+        out = cls(base, frame, config["position_gain"], config["rotation_gain"],
+                  config["tune_fraction"], config["horizon"], config["seed"])  # fmt: skip
+        out.tuning = list(config.get("tuning", []))
+        return out

@@ -1,0 +1,175 @@
+"""The per-frame regressor and the fused estimator: the pose maths, learning a pose that the
+current reading determines, pulling a drifting estimate back, files and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from baselines.hand_regressors import ConstantPose
+from kopt_gym import quaternion as Q
+from kopt_gym.errors import InvalidArgumentError, NotFittedError
+from kopt_gym.hand_kinematics import shadow_palm
+from kopt_gym.hand_pairs import PairDataset, PairMetadata, PairWriter
+from predictors.frame_regressor import FrameRegressor, matrix_to_quaternion, pull_towards
+from predictors.fused_estimator import GAINS, FusedEstimator
+from predictors.hand_evaluation import held_out_episodes, track_episodes
+from predictors.pose_estimator import HandReading, load_estimator
+
+torch.set_num_threads(1)
+AXIS = (0.0, 0.0, 1.0)
+
+
+def determined_pairs(n_episodes: int, steps: int = 40, seed: int = 0) -> dict:
+    """Joint walks where the object's palm-frame pose is a smooth function of the current
+    joints (its position within 1 cm of a resting place, its axis tilted up to ~30 deg), so the
+    current reading fixes it; the wrist joints carry it through the world."""
+    rng = np.random.default_rng(seed)
+    c = np.random.default_rng(99).normal(size=(24, 5)) * 0.8
+    kin = shadow_palm()
+    rest = np.array([0.03, 0.0, 0.05])
+
+    def local(j):
+        h = np.tanh(j @ c)
+        turn = Rotation.from_rotvec(np.r_[0.5 * h[:2], 0.0]).as_quat(scalar_first=True)
+        return np.r_[turn, rest + 0.01 * np.r_[h[2:], 0.0][:3]]
+
+    rows: dict[str, list] = {k: [] for k in ("joints_prev", "joints", "object_prev", "object",
+                                            "episode", "step", "velocities_prev", "velocities",
+                                            "targets")}  # fmt: skip
+    for e in range(n_episodes):
+        j, v = rng.uniform(-0.3, 0.3, 24), np.zeros(24)
+        for t in range(steps):
+            jn = np.clip(j + rng.normal(size=24) * 0.04, -0.6, 0.6)
+            vn = (jn - j) / 0.04
+            values = (j, jn, Q.compose(kin.pose(j), local(j)), Q.compose(kin.pose(jn), local(jn)),
+                      e, t, v, vn, np.delete(jn, [5, 9, 13, 18]))  # fmt: skip
+            for k, val in zip(rows, values, strict=True):
+                rows[k].append(val)
+            j, v = jn, vn
+    return {k: np.asarray(val) for k, val in rows.items()}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    path = tmp_path_factory.mktemp("fused") / "pairs.h5"
+    data = determined_pairs(60)
+    with PairWriter(path, PairMetadata("synthetic", seed=0), chunk_rows=256) as w:
+        for e in range(60):
+            sel = data["episode"] == e
+            w.append(**{k: v[sel] for k, v in data.items()})
+            w.end_episode()
+    with PairDataset.open(path) as ds:
+        yield ds
+
+
+def test_matrix_to_quaternion_matches_scipy_on_every_branch():
+    rots = Rotation.random(500, random_state=0)
+    special = Rotation.from_rotvec([[np.pi, 0, 0], [0, np.pi, 0], [0, 0, np.pi], [0, 0, 0]])
+    for r in (rots, special):
+        q = matrix_to_quaternion(r.as_matrix())
+        ref = Q.canonical(r.as_quat(scalar_first=True))
+        assert np.allclose(np.abs((q * ref).sum(-1)), 1.0, atol=1e-9)
+
+
+def test_pull_towards_moves_the_share_asked_and_keeps_the_spin():
+    q = Rotation.random(8, random_state=1).as_quat(scalar_first=True)
+    state = np.concatenate([q, np.zeros((8, 3))], 1)
+    axis = Rotation.random(8, random_state=2).apply([0, 0, 1.0])
+    position = np.ones((8, 3)) * 0.01
+    same = pull_towards(state, position, axis, 0.0, 0.0, AXIS)
+    assert np.allclose(np.abs((same[:, :4] * q).sum(-1)), 1.0) and np.allclose(same[:, 4:], 0)
+    full = pull_towards(state, position, axis, 1.0, 1.0, AXIS)
+    got = Q.rotate(full[:, :4], np.array(AXIS))
+    assert np.allclose(np.abs((got * axis).sum(-1)), 1.0, atol=1e-9)  # on the axis (either end)
+    assert np.allclose(full[:, 4:], 0.01)
+    before = np.degrees(Q.axis_angle_between(q, Q.canonical(full[:, :4]), AXIS))
+    half = pull_towards(state, position, axis, 0.5, 0.5, AXIS)
+    assert np.allclose(np.degrees(Q.axis_angle_between(q, half[:, :4], AXIS)), before / 2,
+                       atol=1e-6)  # fmt: skip
+    assert np.allclose(half[:, 4:], 0.005)
+    # the smallest turn: the spin about the axis is kept (the turn is perpendicular to it)
+    turn = Q.multiply(full[:, :4], Q.conjugate(q))
+    old_axis = Q.rotate(q, np.array(AXIS))
+    assert np.allclose((Q.to_rotvec(turn) * old_axis).sum(-1), 0, atol=1e-9)
+    # full rotation: gain 1 gives the target quaternion
+    target = Rotation.random(8, random_state=3).as_quat(scalar_first=True)
+    got = pull_towards(state, position, target, 1.0, 1.0, None)
+    assert np.allclose(np.abs((got[:, :4] * target).sum(-1)), 1.0, atol=1e-9)
+
+
+def _errors(episodes, estimate, t):
+    ok = episodes.lengths >= t
+    truth, est = episodes.poses[ok, t], estimate[ok, t]
+    pos = np.linalg.norm(truth[:, 4:] - est[:, 4:], axis=1) * 1000
+    rot = np.degrees(Q.axis_angle_between(truth[:, :4], est[:, :4], AXIS))
+    return np.median(pos), np.median(rot)
+
+
+def test_a_pose_the_reading_determines_is_learned_and_corrects_a_drifting_estimate(dataset):
+    rows = np.flatnonzero(dataset.episode_ids < 48)
+    test = held_out_episodes(dataset, np.flatnonzero(dataset.episode_ids >= 48), 39)
+    frame = FrameRegressor(AXIS, hidden=(64, 64), iterations=1500, batch_size=256)
+    fused = FusedEstimator(ConstantPose(), frame, horizon=39).fit(dataset, rows)
+    assert frame.is_fitted and fused.is_fitted and len(fused.tuning) == len(GAINS) ** 2
+    assert fused.position_gain > 0 and fused.rotation_gain > 0
+    const_pos, const_rot = _errors(test, track_episodes(ConstantPose(), test)[0], 39)
+    frame_pos, frame_rot = _errors(test, track_episodes(frame, test)[0], 39)
+    fused_pos, fused_rot = _errors(test, track_episodes(fused, test)[0], 39)
+    # held-out episodes: the frame regressor and the fused estimate beat the drifting base
+    assert frame_pos < 0.5 * const_pos and frame_rot < 0.5 * const_rot
+    assert fused_pos < 0.5 * const_pos and fused_rot < 0.5 * const_rot
+
+
+def test_files_round_trip_and_the_interface_holds(dataset, tmp_path):
+    rows = np.flatnonzero(dataset.episode_ids < 20)
+    fused = FusedEstimator(ConstantPose(), FrameRegressor(AXIS, hidden=(16,), iterations=50),
+                           position_gain=0.1, rotation_gain=0.2).fit(dataset, rows)  # fmt: skip
+    episodes = held_out_episodes(dataset, np.flatnonzero(dataset.episode_ids >= 58), 20)
+    track = fused.track(episodes.poses[:, 0], episodes.hands.take((slice(None), slice(0, 21))))
+    assert track.shape == (2, 21, 7) and np.isfinite(track).all()
+    loaded = load_estimator(fused.save(tmp_path / "fused.npz"))
+    assert isinstance(loaded, FusedEstimator)
+    assert (loaded.position_gain, loaded.rotation_gain) == (0.1, 0.2)
+    again = loaded.track(episodes.poses[:, 0], episodes.hands.take((slice(None), slice(0, 21))))
+    np.testing.assert_allclose(again, track, atol=1e-12)
+    frame = load_estimator(fused.frame.save(tmp_path / "frame.npz"))
+    one = frame.track(episodes.poses[0, 0], episodes.hands.take((0, slice(0, 21))))
+    np.testing.assert_allclose(
+        one,
+        fused.frame.track(episodes.poses[:1, 0], episodes.hands.take((slice(0, 1), slice(0, 21))))[
+            0
+        ],
+        atol=1e-12,
+    )
+    # a block-like object (no symmetry): the 6-D head fits and returns unit quaternions
+    block = FrameRegressor(None, hidden=(16,), iterations=30).fit(dataset, rows)
+    position, quat = block.palm_estimate(HandReading.from_pairs(dataset.read(rows[:5])))
+    assert position.shape == (5, 3) and np.allclose(np.linalg.norm(quat, axis=1), 1.0)
+
+
+def test_bad_input_says_what_to_do(dataset):
+    with pytest.raises(NotFittedError, match="fit"):
+        FrameRegressor().palm_estimate(HandReading(np.zeros((1, 24)), np.zeros((1, 24)),
+                                                   np.zeros((1, 20))))  # fmt: skip
+    with pytest.raises(InvalidArgumentError, match="symmetry_axis"):
+        FrameRegressor(symmetry_axis=(0, 0, 0))
+    with pytest.raises(InvalidArgumentError, match="iterations"):
+        FrameRegressor(iterations=0)
+    with pytest.raises(InvalidArgumentError, match="position_gain"):
+        FusedEstimator(ConstantPose(), FrameRegressor(), position_gain=1.5)
+    with pytest.raises(InvalidArgumentError, match="FrameRegressor"):
+        FusedEstimator(ConstantPose(), ConstantPose())
+    from baselines.hand_regressors import LinearRegression
+
+    with pytest.raises(NotFittedError, match="base"):
+        FusedEstimator(LinearRegression(), FrameRegressor()).fit(dataset)
+    with pytest.raises(InvalidArgumentError, match="PairDataset"):
+        FusedEstimator(ConstantPose(), FrameRegressor()).fit({"joints": np.zeros((3, 24))})
+    with pytest.raises(InvalidArgumentError, match="lack"):
+        FrameRegressor().fit({"joints": np.zeros((3, 24))})
+    with pytest.raises(InvalidArgumentError, match="reads velocities"):
+        FrameRegressor(hidden=(4,), iterations=1).fit(dataset, np.arange(50)).palm_estimate(
+            HandReading(np.zeros((1, 24))))  # fmt: skip
