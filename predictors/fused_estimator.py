@@ -11,7 +11,6 @@ spin). The gains are chosen on episodes held out from the per-frame regressor's 
 
 from __future__ import annotations
 
-import itertools
 import json
 import os
 import tempfile
@@ -130,44 +129,84 @@ class FusedEstimator(InHandEstimator):
         return self
 
     def choose_gains(self, episodes) -> tuple[float, float]:
-        """Set the unset gains to the grid point with the least median open-loop error at
-        ``horizon`` on ``episodes`` (:class:`predictors.hand_evaluation.Episodes`, ones the
-        frame regressor did not see); the whole grid goes to ``self.tuning``."""
-        pos_grid = GAINS if self.position_gain is None else (self.position_gain,)
-        rot_grid = GAINS if self.rotation_gain is None else (self.rotation_gain,)
+        """Set the unset gains to the :data:`GAINS` point with the least median open-loop
+        error at ``horizon`` on ``episodes`` (:class:`predictors.hand_evaluation.Episodes`, ones
+        the frame regressor did not see), by coordinate search from no correction: the rotation
+        gain over the grid with the position gain fixed, then the position gain, until neither
+        changes (each pair's error is in ``self.tuning``)."""
         t = min(self.horizon, episodes.poses.shape[1] - 1)
         alive = episodes.lengths >= t
         if not alive.any():
             raise InvalidArgumentError(f"no tuning episode lasts {t} steps; pass more episodes")
         truth = episodes.poses[alive, t]
-        axis = self.frame.symmetry_axis
-        self.tuning = []
-        for pg, rg in itertools.product(pos_grid, rot_grid):
-            est = self._track_gains(episodes, pg, rg, t)[alive]
-            pos = metrics.position_error_mm(truth, est)
-            rot = metrics.symmetric_rotation_error_deg(truth, est, axis)
-            bad = ~np.isfinite(pos) | ~np.isfinite(rot)
-            pos, rot = np.where(bad, np.inf, pos), np.where(bad, np.inf, rot)
-            score = float(np.median(pos / 10.0 + rot / 5.7))
-            self.tuning.append({
-                "position_gain": pg, "rotation_gain": rg, "score": score,
-                "pos_mm": float(np.median(pos)), "rot_sym_deg": float(np.median(rot)),
-            })  # fmt: skip
-        best = min(self.tuning, key=lambda r: r["score"])
-        self.position_gain, self.rotation_gain = best["position_gain"], best["rotation_gain"]
-        return self.position_gain, self.rotation_gain
+        frames = self._frame_estimates(episodes.hands, t)  # the same for every gain
+        scores: dict[tuple[float, float], dict[str, float]] = {}
 
-    def _track_gains(self, episodes, pg: float, rg: float, steps: int) -> np.ndarray:
+        def score(pg: float, rg: float) -> float:
+            if (pg, rg) not in scores:
+                est = self._track_gains(episodes, pg, rg, t, frames)[alive]
+                pos = metrics.position_error_mm(truth, est)
+                rot = metrics.symmetric_rotation_error_deg(truth, est, self.frame.symmetry_axis)
+                bad = ~np.isfinite(pos) | ~np.isfinite(rot)
+                pos, rot = np.where(bad, np.inf, pos), np.where(bad, np.inf, rot)
+                scores[pg, rg] = {
+                    "position_gain": pg, "rotation_gain": rg,
+                    "score": float(np.median(pos / 10.0 + rot / 5.7)),
+                    "pos_mm": float(np.median(pos)), "rot_sym_deg": float(np.median(rot)),
+                }  # fmt: skip
+            return scores[pg, rg]["score"]
+
+        pg = 0.0 if self.position_gain is None else self.position_gain
+        rg = 0.0 if self.rotation_gain is None else self.rotation_gain
+        for _ in range(4):
+            before = (pg, rg)
+            if self.rotation_gain is None:
+                rg = min(GAINS, key=lambda g: (score(pg, g), g))
+            if self.position_gain is None:
+                pg = min(GAINS, key=lambda g: (score(g, rg), g))
+            if (pg, rg) == before:
+                break
+        score(pg, rg)
+        self.tuning = list(scores.values())
+        self.position_gain, self.rotation_gain = pg, rg
+        return pg, rg
+
+    def _frame_estimates(self, hands: HandReading, steps: int):
+        """Per-frame palm-frame estimates and palm poses for every episode and step."""
+        e = hands.joints.shape[0]
+        window = hands.take((slice(None), slice(0, steps + 1)))
+        flat = HandReading(*(None if a is None else a.reshape(e * (steps + 1), -1) for a in window))
+        finite = np.isfinite(flat.joints).all(-1)
+        joints = np.where(finite[:, None], flat.joints, 0.0)
+        reading = HandReading(joints, *(np.nan_to_num(a) for a in flat[1:]))
+        position, rotation = self.frame.palm_estimate(reading)
+        palm = self.frame.kinematics.poses(joints)
+        shape = (e, steps + 1)
+        return (position.reshape(*shape, 3), rotation.reshape(*shape, -1),
+                palm.reshape(*shape, 7), finite.reshape(shape))  # fmt: skip
+
+    def _track_gains(self, episodes, pg: float, rg: float, steps: int, frames) -> np.ndarray:
         """Open-loop estimates ``(E, 7)`` at ``steps`` with the given gains."""
         hands = episodes.hands
         pose = episodes.poses[:, 0].copy()
         with np.errstate(invalid="ignore", over="ignore"):
             for t in range(1, steps + 1):
-                pose = self._step(hands.take((slice(None), t - 1)), hands.take((slice(None), t)),
-                                  pose, pg, rg)  # fmt: skip
+                nxt = self.base.predict_batch(hands.take((slice(None), t - 1)),
+                                              hands.take((slice(None), t)), pose)  # fmt: skip
+                pose = self._pull(nxt, *(f[:, t] for f in frames), pg, rg)
         return pose
 
     # -- inference ----------------------------------------------------------------------------
+
+    def _pull(self, nxt, position, rotation, palm, finite, pg: float, rg: float) -> np.ndarray:
+        """World poses ``(B, 7)``: ``nxt`` pulled towards the per-frame palm-frame estimates."""
+        if pg == 0 and rg == 0:
+            return nxt
+        state = pull_towards(Q.relative(palm, nxt), position, rotation, pg, rg,
+                             self.frame.symmetry_axis)  # fmt: skip
+        out = Q.compose(palm, state)
+        out[~finite] = np.nan
+        return out
 
     def _step(self, previous, current, object_prev, pg: float, rg: float) -> np.ndarray:
         nxt = self.base.predict_batch(previous, current, object_prev)
@@ -179,11 +218,7 @@ class FusedEstimator(InHandEstimator):
         reading = HandReading(joints, *(np.nan_to_num(a) for a in current[1:]))
         position, rotation = self.frame.palm_estimate(reading)
         palm = self.frame.kinematics.poses(joints)
-        state = pull_towards(Q.relative(palm, nxt), position, rotation, pg, rg,
-                             self.frame.symmetry_axis)  # fmt: skip
-        out = Q.compose(palm, state)
-        out[~finite] = np.nan
-        return out
+        return self._pull(nxt, position, rotation, palm, finite, pg, rg)
 
     def predict_batch(self, previous, current, object_prev: np.ndarray) -> np.ndarray:
         self._require_fitted()

@@ -113,7 +113,12 @@ def test_a_pose_the_reading_determines_is_learned_and_corrects_a_drifting_estima
     test = held_out_episodes(dataset, np.flatnonzero(dataset.episode_ids >= 48), 39)
     frame = FrameRegressor(AXIS, hidden=(64, 64), iterations=1500, batch_size=256)
     fused = FusedEstimator(ConstantPose(), frame, horizon=39).fit(dataset, rows)
-    assert frame.is_fitted and fused.is_fitted and len(fused.tuning) == len(GAINS) ** 2
+    assert frame.is_fitted and fused.is_fitted and len(fused.tuning) >= 2 * len(GAINS) - 1
+    chosen = min(fused.tuning, key=lambda r: r["score"])
+    assert (chosen["position_gain"], chosen["rotation_gain"]) == (
+        fused.position_gain,
+        fused.rotation_gain,
+    )
     assert fused.position_gain > 0 and fused.rotation_gain > 0
     const_pos, const_rot = _errors(test, track_episodes(ConstantPose(), test)[0], 39)
     frame_pos, frame_rot = _errors(test, track_episodes(frame, test)[0], 39)
