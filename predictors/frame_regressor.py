@@ -40,6 +40,7 @@ __all__ = ["FrameRegressor", "pull_towards", "matrix_to_quaternion"]
 
 _VERSION = 1
 _FIELDS = ("joints", "velocities", "targets", "object")
+_LABEL_BLOCK = 500_000  # rows per forward-kinematics call while labelling
 
 
 def matrix_to_quaternion(m: np.ndarray) -> np.ndarray:
@@ -203,13 +204,19 @@ class FrameRegressor(InHandEstimator):
         )
 
     def _labels(self, joints: np.ndarray, objects: np.ndarray) -> np.ndarray:
-        """Targets ``(N, 3 + rotation_dim)``: palm-frame position (m) and axis / 6-D rotation."""
-        rel = Q.relative(self.kinematics.poses(joints.astype(np.float64)), objects)
-        if self.symmetry_axis is not None:
-            rot = Q.rotate(rel[:, :4], np.asarray(self.symmetry_axis))
-        else:
-            rot = Q.to_sixd(rel[:, :4])
-        return np.concatenate([rel[:, 4:], rot], axis=-1)
+        """Targets ``(N, 3 + rotation_dim)`` (float32): palm-frame position (m) and axis / 6-D
+        rotation, computed in blocks of ``_LABEL_BLOCK`` rows (the kinematics' temporaries)."""
+        out = np.empty((len(joints), 3 + self.rotation_dim), dtype=np.float32)
+        for i in range(0, len(joints), _LABEL_BLOCK):
+            block = slice(i, i + _LABEL_BLOCK)
+            palm = self.kinematics.poses(np.asarray(joints[block], dtype=np.float64))
+            rel = Q.relative(palm, np.asarray(objects[block], dtype=np.float64))
+            if self.symmetry_axis is not None:
+                rot = Q.rotate(rel[:, :4], np.asarray(self.symmetry_axis))
+            else:
+                rot = Q.to_sixd(rel[:, :4])
+            out[block] = np.concatenate([rel[:, 4:], rot], axis=-1)
+        return out
 
     # -- fitting ------------------------------------------------------------------------------
 
@@ -222,7 +229,7 @@ class FrameRegressor(InHandEstimator):
         reading = HandReading(pairs["joints"], pairs["velocities"], pairs["targets"])
         reading.check(self.requires, (len(pairs["joints"]),))
         x = self._inputs(reading).astype(np.float32)
-        y = self._labels(pairs["joints"], pairs["object"]).astype(np.float32)
+        y = self._labels(pairs["joints"], pairs["object"])
         finite = np.isfinite(x).all(1) & np.isfinite(y).all(1)
         x, y = x[finite], y[finite]
         if len(x) < 2:
