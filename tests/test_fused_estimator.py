@@ -126,6 +126,13 @@ def test_a_pose_the_reading_determines_is_learned_and_corrects_a_drifting_estima
     # held-out episodes: the frame regressor and the fused estimate beat the drifting base
     assert frame_pos < 0.5 * const_pos and frame_rot < 0.5 * const_rot
     assert fused_pos < 0.5 * const_pos and fused_rot < 0.5 * const_rot
+    # without a symmetry axis (the 6-D head): the full rotation is learned too
+    full = FrameRegressor(None, hidden=(64, 64), iterations=1500, batch_size=256).fit(dataset, rows)
+    estimate, ok = track_episodes(full, test)[0], test.lengths >= 39
+    truth = test.poses[ok, 39]
+    const_full = np.degrees(Q.angle_between(truth[:, :4], test.poses[ok, 0, :4]))
+    full_rot = np.degrees(Q.angle_between(truth[:, :4], estimate[ok, 39, :4]))
+    assert np.median(full_rot) < 0.5 * np.median(const_full)  # measured 6.8 vs 24.7 deg
 
 
 def test_files_round_trip_and_the_interface_holds(dataset, tmp_path):
