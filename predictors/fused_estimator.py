@@ -100,7 +100,9 @@ class FusedEstimator(InHandEstimator):
         ``tune_fraction`` of their episodes, and choose the unset gains on those episodes.
 
         The base must be fitted already (on the same rows, or fewer: episodes it trained on
-        flatter it during the choice, which then leans towards it)."""
+        flatter it during the choice, which then leans towards it). A regressor fitted already
+        is kept; it should not have seen the tuning episodes (``tune_fraction`` of the rows'
+        episodes, drawn with ``seed``)."""
         from predictors.hand_evaluation import held_out_episodes
 
         if not self.base.is_fitted:
