@@ -178,14 +178,16 @@ class FusedEstimator(InHandEstimator):
         e = hands.joints.shape[0]
         window = hands.take((slice(None), slice(0, steps + 1)))
         flat = HandReading(*(None if a is None else a.reshape(e * (steps + 1), -1) for a in window))
-        finite = np.isfinite(flat.joints).all(-1)
-        joints = np.where(finite[:, None], flat.joints, 0.0)
-        reading = HandReading(joints, *(np.nan_to_num(a) for a in flat[1:]))
-        position, rotation = self.frame.palm_estimate(reading)
-        palm = self.frame.kinematics.poses(joints)
-        shape = (e, steps + 1)
-        return (position.reshape(*shape, 3), rotation.reshape(*shape, -1),
-                palm.reshape(*shape, 7), finite.reshape(shape))  # fmt: skip
+        return tuple(a.reshape(e, steps + 1, *a.shape[1:]) for a in self._frame_at(flat))
+
+    def _frame_at(self, reading: HandReading):
+        """For readings ``(B, ...)``: the per-frame position ``(B, 3)`` and rotation, the palm
+        poses ``(B, 7)`` and which rows are finite (the others are estimated at zero joints)."""
+        finite = np.isfinite(reading.joints).all(-1)
+        joints = np.where(finite[:, None], reading.joints, 0.0)
+        clean = HandReading(joints, *(np.nan_to_num(a) for a in reading[1:]))
+        position, rotation = self.frame.palm_estimate(clean)
+        return position, rotation, self.frame.kinematics.poses(joints), finite
 
     def _track_gains(self, episodes, pg: float, rg: float, steps: int, frames) -> np.ndarray:
         """Open-loop estimates ``(E, 7)`` at ``steps`` with the given gains."""
@@ -214,13 +216,7 @@ class FusedEstimator(InHandEstimator):
         nxt = self.base.predict_batch(previous, current, object_prev)
         if pg == 0 and rg == 0:
             return nxt
-        current = HandReading.coerce(current)
-        finite = np.isfinite(current.joints).all(-1)
-        joints = np.where(finite[:, None], current.joints, 0.0)
-        reading = HandReading(joints, *(np.nan_to_num(a) for a in current[1:]))
-        position, rotation = self.frame.palm_estimate(reading)
-        palm = self.frame.kinematics.poses(joints)
-        return self._pull(nxt, position, rotation, palm, finite, pg, rg)
+        return self._pull(nxt, *self._frame_at(HandReading.coerce(current)), pg, rg)
 
     def predict_batch(self, previous, current, object_prev: np.ndarray) -> np.ndarray:
         self._require_fitted()
