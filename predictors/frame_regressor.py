@@ -13,7 +13,13 @@ observable, and the regressor predicts the axis only (``(3,)`` unit, palm frame;
 ``1 - |cos|`` between the predicted and the true axis, blind to head and tail); the pose it
 returns keeps the previous estimate's spin (the smallest rotation that carries the previous axis
 onto the predicted one). Otherwise it predicts the continuous 6-D rotation (Zhou et al. 2019)
-with a chordal loss on the Gram-Schmidt rotation matrix.
+with a chordal loss on the Gram-Schmidt rotation matrix. For an object whose shape has a finite
+group of self-rotations (the block, a cube: the 24 rotations of the octahedral group) a reading
+cannot tell those apart either, so ``symmetry_group`` makes the loss the least chordal distance
+to any of the equivalent rotations (the "min over symmetries" loss of symmetric-object pose
+estimation; PoseCNN's ShapeMatch-Loss is blind to the same ambiguity by matching closest
+points); the estimate then takes the equivalent nearest to the previous one, so the full rotation
+stays tracked.
 
 Written by hand (torch for training, numpy for inference) because no library fits a network to
 this target structure; the forward pass is three matrix products.
@@ -36,7 +42,13 @@ from kopt_gym.hand_pairs import PairDataset
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 from predictors.pose_estimator import HandReading, InHandEstimator
 
-__all__ = ["FrameRegressor", "pull_towards", "matrix_to_quaternion"]
+__all__ = [
+    "FrameRegressor",
+    "pull_towards",
+    "matrix_to_quaternion",
+    "symmetry_rotations",
+    "nearest_equivalent",
+]
 
 _VERSION = 1
 _FIELDS = ("joints", "velocities", "targets", "object")
@@ -79,6 +91,30 @@ def _sixd_to_matrix(six):
     return xp.stack([a, b, c], axis=-1)
 
 
+def symmetry_rotations(group: str) -> np.ndarray:
+    """The rotations ``(G, 4) [w x y z]`` of a finite rotation group in scipy's naming
+    (``Rotation.create_group``: ``"O"`` the cube's 24, ``"T"``, ``"I"``, ``"Cn"``, ``"Dn"``), about
+    the body frame's axes."""
+    from scipy.spatial.transform import Rotation
+
+    try:
+        rotations = Rotation.create_group(group)
+    except (ValueError, TypeError) as err:
+        raise InvalidArgumentError(
+            f"symmetry_group={group!r} is not a rotation group scipy knows ({err}); pass 'O' "
+            "(a cube), 'T', 'I', 'Cn' or 'Dn' (n a positive integer), or None"
+        ) from None
+    return Q.canonical(rotations.as_quat(scalar_first=True))
+
+
+def nearest_equivalent(reference: np.ndarray, rotation: np.ndarray, symmetries: np.ndarray):
+    """Of the rotations ``rotation g`` (``rotation`` ``(B, 4)``, ``g`` each of ``symmetries``
+    ``(G, 4)``, body-side), the one nearest to ``reference`` ``(B, 4)``: ``(B, 4)``."""
+    candidates = Q.multiply(rotation[:, None, :], symmetries[None])  # (B, G, 4)
+    best = np.argmax(np.abs((candidates * reference[:, None, :]).sum(-1)), axis=1)
+    return candidates[np.arange(len(candidates)), best]
+
+
 def pull_towards(
     state: np.ndarray,
     position: np.ndarray,
@@ -86,13 +122,15 @@ def pull_towards(
     position_gain: float,
     rotation_gain: float,
     symmetry_axis: Sequence[float] | None,
+    symmetries: np.ndarray | None = None,
 ) -> np.ndarray:
     """Palm-frame poses ``(B, 7)`` moved a share of the way towards per-frame estimates.
 
     ``state`` ``(B, 7)`` palm-frame poses; ``position`` ``(B, 3)`` m; ``rotation`` ``(B, 3)``
     the body's symmetry axis in the palm frame (with ``symmetry_axis``) or ``(B, 4)`` a
     quaternion. Gains in [0, 1]: 0 keeps ``state``, 1 takes the estimate (with a symmetry axis
-    the spin about it stays ``state``'s).
+    the spin about it stays ``state``'s). ``symmetries`` ``(G, 4)``: the shape's self-rotations
+    (body frame); the quaternion is first replaced by its equivalent nearest to ``state``'s.
     """
     x = (1.0 - position_gain) * state[:, 4:] + position_gain * position
     q = state[:, :4]
@@ -105,6 +143,8 @@ def pull_towards(
         turn = np.where(s > 1e-12, c / np.maximum(s, 1e-300), 0.0) * angle * rotation_gain
         q = Q.multiply(Q.from_rotvec(turn), q)
     else:
+        if symmetries is not None:
+            rotation = nearest_equivalent(q, rotation, symmetries)
         d = Q.canonical(Q.multiply(rotation, Q.conjugate(q)))  # world-side turn q -> rotation
         q = Q.multiply(Q.from_rotvec(Q.to_rotvec(d) * rotation_gain), q)
     return np.concatenate([Q.normalize(q), x], axis=-1)
@@ -116,6 +156,9 @@ class FrameRegressor(InHandEstimator):
     Args:
         symmetry_axis: the object's symmetry axis in its body frame (``(0, 0, 1)`` for the egg
             and pen of :data:`kopt_gym.envs.shadow_hand.HAND_OBJECTS`), or None (block).
+        symmetry_group: with ``symmetry_axis=None``, the shape's finite group of
+            self-rotations in scipy's naming (``"O"`` for the block, see
+            :func:`symmetry_rotations`), or None (every rotation told apart).
         hidden: hidden layer widths (tanh).
         iterations: Adam steps of ``batch_size`` rows; lr ``lr`` with a cosine decay.
         seed: initial weights and batch order.
@@ -131,6 +174,7 @@ class FrameRegressor(InHandEstimator):
     def __init__(
         self,
         symmetry_axis: Sequence[float] | None = (0.0, 0.0, 1.0),
+        symmetry_group: str | None = None,
         hidden: Sequence[int] = (512, 512),
         iterations: int = 20_000,
         batch_size: int = 1024,
@@ -147,6 +191,13 @@ class FrameRegressor(InHandEstimator):
                     f"symmetry_axis must be a non-zero 3-vector or None, got {symmetry_axis!r}"
                 )
             symmetry_axis = tuple(float(v) for v in axis / np.linalg.norm(axis))
+        if symmetry_group is not None and symmetry_axis is not None:
+            raise InvalidArgumentError(
+                f"symmetry_group={symmetry_group!r} with symmetry_axis={symmetry_axis}: an object "
+                "has one or the other; pass symmetry_axis=None with a group"
+            )
+        self.symmetries = None if symmetry_group is None else symmetry_rotations(symmetry_group)
+        self.symmetry_group = symmetry_group
         hidden = tuple(int(h) for h in hidden)
         if not hidden or min(hidden) < 1:
             raise InvalidArgumentError(f"hidden={hidden}; pass one or more positive widths")
@@ -160,6 +211,7 @@ class FrameRegressor(InHandEstimator):
         self.iterations, self.batch_size, self.lr = int(iterations), int(batch_size), float(lr)
         self.seed, self.threads, self.progress = int(seed), threads, progress
         self.kinematics = kinematics if kinematics is not None else shadow_palm()
+        self._group_matrices = None  # torch (G, 3, 3) while fitting
         self._weights: list[np.ndarray] | None = None
         self._norm: dict[str, np.ndarray] = {}
         self.history: list[float] = []
@@ -288,13 +340,20 @@ class FrameRegressor(InHandEstimator):
             a = torch.nn.functional.normalize(out, dim=-1)
             return (1.0 - (a * target).sum(-1).abs()).mean()
         r_hat, r = _sixd_to_matrix(out), _sixd_to_matrix(target)
-        return ((r_hat - r) ** 2).sum((-2, -1)).mean() / 8.0  # chordal, 1 at 90 deg about one axis
+        if self.symmetries is None:
+            return ((r_hat - r) ** 2).sum((-2, -1)).mean() / 8.0  # chordal: 1 at 90 deg
+        if self._group_matrices is None or self._group_matrices.dtype != r.dtype:
+            self._group_matrices = torch.as_tensor(Q.to_matrix(self.symmetries), dtype=r.dtype)
+        equivalents = r[:, None] @ self._group_matrices[None]  # (B, G, 3, 3): R g
+        chordal = ((r_hat[:, None] - equivalents) ** 2).sum((-2, -1))
+        return chordal.min(1).values.mean() / 8.0
 
     # -- inference ----------------------------------------------------------------------------
 
     def palm_estimate(self, reading: Any) -> tuple[np.ndarray, np.ndarray]:
         """Per-frame estimates for readings ``(B, ...)``: palm-frame position ``(B, 3)`` (m) and
-        the symmetry axis ``(B, 3)`` (unit) or the orientation quaternion ``(B, 4)``."""
+        the symmetry axis ``(B, 3)`` (unit) or the orientation quaternion ``(B, 4)`` (with a
+        symmetry group: one of the equivalent rotations)."""
         self._require_fitted()
         reading = HandReading.coerce(reading)
         if reading.joints.ndim != 2:
@@ -316,7 +375,8 @@ class FrameRegressor(InHandEstimator):
 
     def predict_batch(self, previous, current, object_prev: np.ndarray) -> np.ndarray:
         """The per-frame pose at ``current`` ``(B, 7)``; ``object_prev`` gives only the spin
-        about a symmetry axis (and NaN rows stay NaN)."""
+        about a symmetry axis, or which of a symmetry group's equivalent rotations (the nearest),
+        and NaN rows stay NaN."""
         current = HandReading.coerce(current)
         op = np.asarray(object_prev, dtype=np.float64)
         if op.ndim != 2 or op.shape[1] != 7:
@@ -327,13 +387,14 @@ class FrameRegressor(InHandEstimator):
         state = Q.relative(palm, op)
         with np.errstate(invalid="ignore"):
             return Q.compose(palm, pull_towards(state, position, rotation, 1.0, 1.0,
-                                                self.symmetry_axis))  # fmt: skip
+                                                self.symmetry_axis, self.symmetries))  # fmt: skip
 
     # -- files --------------------------------------------------------------------------------
 
     def config(self) -> dict[str, Any]:
         return {
             "symmetry_axis": None if self.symmetry_axis is None else list(self.symmetry_axis),
+            "symmetry_group": self.symmetry_group,
             "hidden": list(self.hidden), "iterations": self.iterations,
             "batch_size": self.batch_size, "lr": self.lr, "seed": self.seed,
         }  # fmt: skip

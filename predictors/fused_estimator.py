@@ -207,7 +207,7 @@ class FusedEstimator(InHandEstimator):
         if pg == 0 and rg == 0:
             return nxt
         state = pull_towards(Q.relative(palm, nxt), position, rotation, pg, rg,
-                             self.frame.symmetry_axis)  # fmt: skip
+                             self.frame.symmetry_axis, self.frame.symmetries)  # fmt: skip
         out = Q.compose(palm, state)
         out[~finite] = np.nan
         return out

@@ -129,6 +129,8 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
         names = list(MLP_CONDITIONS) if obj == "egg" else ["mlp_report", BEST]
         for name in names:
             fused = settings.frame_iterations if name == BEST else 0
+            # the regressor's symmetry group is in the job, so a cached run without it is redone
+            group = HAND_OBJECTS[obj].symmetry_group if fused else None
             evaluate = [settings.iterations]
             if name == "mlp_report":
                 evaluate.insert(0, settings.early)
@@ -137,7 +139,7 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
                                  model=model_options(name, settings.iterations),
                                  iterations=settings.iterations, evaluate=evaluate,
                                  train_pairs=None, seed=seed, episodes=settings.episodes,
-                                 fused=fused))  # fmt: skip
+                                 fused=fused, symmetry_group=group))  # fmt: skip
         if obj == "egg":
             for pairs in settings.sizes:
                 label = f"{BEST}_{size_label(pairs)}"
@@ -187,10 +189,12 @@ def _fit_fused(job: dict, train: np.ndarray) -> None:
     from predictors.pose_estimator import load_estimator
 
     files = model_files(job)
+    group = job.get("symmetry_group")
     if all(files[name].is_file() for name in FUSED):
-        return
+        if FrameRegressor.load(files["frame_regressor"]).symmetry_group == group:
+            return
     base = load_estimator(_checkpoint(job, job["iterations"]))
-    frame = FrameRegressor(HAND_OBJECTS[job["object"]].symmetry_axis,
+    frame = FrameRegressor(HAND_OBJECTS[job["object"]].symmetry_axis, group,
                            iterations=job["fused"], seed=job["seed"], threads=1)  # fmt: skip
     fused = FusedEstimator(base, frame, seed=job["seed"]).fit(job["data"], train)
     frame.save(files["frame_regressor"])

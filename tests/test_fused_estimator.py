@@ -13,7 +13,13 @@ from kopt_gym import quaternion as Q
 from kopt_gym.errors import InvalidArgumentError, NotFittedError
 from kopt_gym.hand_kinematics import shadow_palm
 from kopt_gym.hand_pairs import PairDataset, PairMetadata, PairWriter
-from predictors.frame_regressor import FrameRegressor, matrix_to_quaternion, pull_towards
+from predictors.frame_regressor import (
+    FrameRegressor,
+    matrix_to_quaternion,
+    nearest_equivalent,
+    pull_towards,
+    symmetry_rotations,
+)
 from predictors.fused_estimator import GAINS, FusedEstimator
 from predictors.hand_evaluation import held_out_episodes, track_episodes
 from predictors.pose_estimator import HandReading, load_estimator
@@ -22,10 +28,12 @@ torch.set_num_threads(1)
 AXIS = (0.0, 0.0, 1.0)
 
 
-def determined_pairs(n_episodes: int, steps: int = 40, seed: int = 0) -> dict:
+def determined_pairs(n_episodes: int, steps: int = 40, seed: int = 0, group: str | None = None):
     """Joint walks where the object's palm-frame pose is a smooth function of the current
     joints (its position within 1 cm of a resting place, its axis tilted up to ~30 deg), so the
-    current reading fixes it; the wrist joints carry it through the world."""
+    current reading fixes it; the wrist joints carry it through the world. With ``group`` each
+    episode's object is also turned (body side) by one of the group's rotations, drawn per
+    episode: the reading then fixes the rotation only up to the group, as a cube's."""
     rng = np.random.default_rng(seed)
     c = np.random.default_rng(99).normal(size=(24, 5)) * 0.8
     kin = shadow_palm()
@@ -39,29 +47,45 @@ def determined_pairs(n_episodes: int, steps: int = 40, seed: int = 0) -> dict:
     rows: dict[str, list] = {k: [] for k in ("joints_prev", "joints", "object_prev", "object",
                                             "episode", "step", "velocities_prev", "velocities",
                                             "targets")}  # fmt: skip
+    symmetries = symmetry_rotations(group) if group else np.array([[1.0, 0, 0, 0]])
     for e in range(n_episodes):
         j, v = rng.uniform(-0.3, 0.3, 24), np.zeros(24)
+        g = np.r_[symmetries[rng.integers(len(symmetries))], 0.0, 0.0, 0.0]
+
+        def world(joints, g=g):
+            return Q.compose(Q.compose(kin.pose(joints), local(joints)), g)
+
         for t in range(steps):
             jn = np.clip(j + rng.normal(size=24) * 0.04, -0.6, 0.6)
             vn = (jn - j) / 0.04
-            values = (j, jn, Q.compose(kin.pose(j), local(j)), Q.compose(kin.pose(jn), local(jn)),
-                      e, t, v, vn, np.delete(jn, [5, 9, 13, 18]))  # fmt: skip
+            values = (j, jn, world(j), world(jn), e, t, v, vn,
+                      np.delete(jn, [5, 9, 13, 18]))  # fmt: skip
             for k, val in zip(rows, values, strict=True):
                 rows[k].append(val)
             j, v = jn, vn
     return {k: np.asarray(val) for k, val in rows.items()}
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    path = tmp_path_factory.mktemp("fused") / "pairs.h5"
-    data = determined_pairs(60)
+def _write(path, data: dict, n_episodes: int):
     with PairWriter(path, PairMetadata("synthetic", seed=0), chunk_rows=256) as w:
-        for e in range(60):
+        for e in range(n_episodes):
             sel = data["episode"] == e
             w.append(**{k: v[sel] for k, v in data.items()})
             w.end_episode()
+    return path
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    path = _write(tmp_path_factory.mktemp("fused") / "pairs.h5", determined_pairs(60), 60)
     with PairDataset.open(path) as ds:
+        yield ds
+
+
+@pytest.fixture(scope="module")
+def cube_dataset(tmp_path_factory):
+    path = tmp_path_factory.mktemp("fused") / "cube.h5"
+    with PairDataset.open(_write(path, determined_pairs(60, group="O"), 60)) as ds:
         yield ds
 
 
@@ -98,6 +122,45 @@ def test_pull_towards_moves_the_share_asked_and_keeps_the_spin():
     target = Rotation.random(8, random_state=3).as_quat(scalar_first=True)
     got = pull_towards(state, position, target, 1.0, 1.0, None)
     assert np.allclose(np.abs((got[:, :4] * target).sum(-1)), 1.0, atol=1e-9)
+
+
+def test_a_symmetry_group_picks_the_equivalent_nearest_to_the_state():
+    group = symmetry_rotations("O")
+    assert group.shape == (24, 4)  # the cube's rotations, the identity among them
+    assert np.isclose(np.abs(group @ [1.0, 0, 0, 0]).max(), 1.0)
+    q = Rotation.random(24, random_state=4).as_quat(scalar_first=True)
+    # the state turned by each group element, plus a 10-deg perturbation
+    noise = Rotation.random(24, random_state=5).as_rotvec()
+    noise *= np.radians(10) / np.linalg.norm(noise, axis=1, keepdims=True)
+    seen = Q.multiply(Q.multiply(Q.from_rotvec(noise), q), Q.conjugate(group))
+    picked = nearest_equivalent(q, seen, group)
+    assert np.allclose(np.degrees(Q.angle_between(q, picked)), 10.0, atol=1e-6)
+    state = np.concatenate([q, np.zeros((24, 3))], 1)
+    full = pull_towards(state, np.zeros((24, 3)), seen, 0.0, 1.0, None, group)
+    assert np.allclose(np.degrees(Q.angle_between(q, full[:, :4])), 10.0, atol=1e-6)
+    # without the group the same readings turn the state by up to 180 deg
+    blind = pull_towards(state, np.zeros((24, 3)), seen, 0.0, 1.0, None)
+    assert np.degrees(Q.angle_between(q, blind[:, :4])).max() > 90
+
+
+def test_a_rotation_known_up_to_the_cube_group_is_tracked_in_full(cube_dataset):
+    rows = np.flatnonzero(cube_dataset.episode_ids < 48)
+    test = held_out_episodes(cube_dataset, np.flatnonzero(cube_dataset.episode_ids >= 48), 39)
+    ok = test.lengths >= 39
+    truth = test.poses[ok, 39, :4]
+    const = np.median(np.degrees(Q.angle_between(truth, test.poses[ok, 0, :4])))
+
+    def full_error(frame):
+        estimate = track_episodes(frame.fit(cube_dataset, rows), test)[0]
+        return np.median(np.degrees(Q.angle_between(truth, estimate[ok, 39, :4])))
+
+    options = dict(hidden=(64, 64), iterations=1500, batch_size=256)
+    with_group = full_error(FrameRegressor(None, "O", **options))
+    blind = full_error(FrameRegressor(None, **options))
+    assert with_group < 0.5 * const < blind  # measured 12.9 vs constant 34.0, blind 133.4 deg
+    loaded = FrameRegressor.load(FrameRegressor(None, "O", hidden=(8,), iterations=5).fit(
+        cube_dataset, rows[:200]).save(cube_dataset.path.parent / "cube.npz"))  # fmt: skip
+    assert loaded.symmetry_group == "O" and loaded.symmetries.shape == (24, 4)
 
 
 def _errors(episodes, estimate, t):
@@ -170,6 +233,10 @@ def test_bad_input_says_what_to_do(dataset):
         FrameRegressor(symmetry_axis=(0, 0, 0))
     with pytest.raises(InvalidArgumentError, match="iterations"):
         FrameRegressor(iterations=0)
+    with pytest.raises(InvalidArgumentError, match="symmetry_group='cube'.*'O'"):
+        FrameRegressor(None, "cube")
+    with pytest.raises(InvalidArgumentError, match="symmetry_axis=None with a group"):
+        FrameRegressor((0, 0, 1), "O")
     with pytest.raises(InvalidArgumentError, match="position_gain"):
         FusedEstimator(ConstantPose(), FrameRegressor(), position_gain=1.5)
     with pytest.raises(InvalidArgumentError, match="FrameRegressor"):

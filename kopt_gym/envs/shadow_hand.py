@@ -42,6 +42,7 @@ HAND_JOINTS = (
 _COUPLED = {"FFJ0": "FFJ1", "MFJ0": "MFJ1", "RFJ0": "RFJ1", "LFJ0": "LFJ1"}
 _COUPLING_RATIO = 0.00805 / 0.00705
 _RESET_OPTIONS = ("object_pose", "joint_angles")
+CCD_ITERATIONS = 50  # convex-collision (GJK / EPA) iteration cap, MuJoCo's default is 35
 DEFAULT_CAMERA_CONFIG = {
     "distance": 0.5,
     "azimuth": 55.0,
@@ -58,15 +59,22 @@ class HandObject:
     shape is also symmetric under flipping it end to end), or None for an object whose full
     orientation is meaningful. The egg is an ellipsoid (0.03, 0.03, 0.04) m and the pen a
     capsule along z: a spin about z cannot be told from their shape.
+
+    ``symmetry_group`` names the shape's finite group of self-rotations in scipy's naming
+    (``Rotation.create_group``), or None: the block is a 5 cm cube of uniform density, so its 24
+    rotations of the octahedral group ``"O"`` press the fingers alike (its letter texture
+    aside). The benchmark still scores the block's full rotation; the group tells the per-frame
+    regressor (:class:`predictors.frame_regressor.FrameRegressor`) what a reading cannot see.
     """
 
     scene: str  # file in gymnasium_robotics/envs/assets/hand
     symmetry_axis: tuple[float, float, float] | None = None
+    symmetry_group: str | None = None
 
 
 HAND_OBJECTS: dict[str, HandObject] = {
     "egg": HandObject("manipulate_egg.xml", symmetry_axis=(0.0, 0.0, 1.0)),
-    "block": HandObject("manipulate_block.xml"),
+    "block": HandObject("manipulate_block.xml", symmetry_group="O"),
     "pen": HandObject("manipulate_pen.xml", symmetry_axis=(0.0, 0.0, 1.0)),
 }
 
@@ -78,9 +86,14 @@ def _scene_path(object: str) -> str:
 
 def _hand_model(path: str) -> mujoco.MjModel:
     """Gym's hand scene without its goal: the ``target`` body (a second free body drawn as a
-    translucent copy of the object) is deleted, so qpos holds only the hand and the object."""
+    translucent copy of the object) is deleted, so qpos holds only the hand and the object.
+
+    The convex-collision iterations are raised from MuJoCo's 35 to :data:`CCD_ITERATIONS`: a
+    2 M-pair egg collection logged "EPA: out of memory for horizon edges on expanding polytope,
+    set ccd_iterations to at least 39" (a contact computed from an unfinished polytope)."""
     spec = mujoco.MjSpec.from_file(path)
     spec.delete(spec.body("target"))
+    spec.option.ccd_iterations = max(spec.option.ccd_iterations, CCD_ITERATIONS)
     return spec.compile()
 
 
