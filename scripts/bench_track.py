@@ -139,7 +139,9 @@ def _table(models: dict[str, dict], latency_ms: dict[str, dict]) -> list[str]:
     return lines
 
 
-def _plot(curves: dict[str, list[float]], sizes: dict[int, dict], path: Path, dt: float) -> None:
+def _plot(
+    curves: dict[str, list[float]], sizes: dict[int, dict], path: Path, dt: float, obj: str = "egg"
+) -> None:
     from kopt_gym.plotting import plt, save_figure
 
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(12, 4.4))
@@ -151,7 +153,7 @@ def _plot(curves: dict[str, list[float]], sizes: dict[int, dict], path: Path, dt
     ax.set_yscale("log")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=6, ncol=2)
-    ax.set_title("Egg, held-out episodes (dropped ones up to their drop)")
+    ax.set_title(f"{obj.capitalize()}, held-out episodes (dropped ones up to their drop)")
     if sizes:
         n = sorted(sizes)
         for key, label in (("pos_mm", "position (mm)"), ("rot_sym_deg", "symmetry axis (deg)")):
@@ -175,8 +177,13 @@ def main(argv: list[str] | None = None) -> dict:
         settings = hb.dataclasses.replace(settings, iterations=args.iterations,
                                           early=min(settings.early, args.iterations))  # fmt: skip
     unknown = [o for o in args.objects if o not in hb.HAND_OBJECTS]
-    if unknown or "egg" not in args.objects:
-        raise SystemExit(f"--objects {args.objects}: pass egg and any of block, pen")
+    if unknown or len(set(args.objects)) != len(args.objects):
+        raise SystemExit(f"--objects {args.objects}: pass one or more of "
+                         f"{', '.join(hb.HAND_OBJECTS)}, each once")  # fmt: skip
+    has_egg = "egg" in args.objects
+    # the egg carries the latency, the data-size curve and the report's goals; without it the
+    # latency is measured on the first object's models
+    ref = "egg" if has_egg else args.objects[0]
     out = args.out / ("quick" if args.quick else "full") / f"seed{args.seed}"
     data_dir = args.data_dir or out.parent / "data"
     load_before = os.getloadavg()
@@ -192,8 +199,10 @@ def main(argv: list[str] | None = None) -> dict:
                                      seed=args.seed, ray_address=None if args.ray in (
                                          None, LOCAL) else args.ray)  # fmt: skip
 
-    with PairDataset.open(data["egg"]) as ds:  # sizes at least the full set would repeat it
-        n_train = len(ds.split_by_episode(0.1, args.seed)[0])
+    n_train = 0  # the egg's training rows: sizes at least the full set would repeat it
+    if has_egg:
+        with PairDataset.open(data["egg"]) as ds:
+            n_train = len(ds.split_by_episode(0.1, args.seed)[0])
     settings = hb.dataclasses.replace(settings, sizes=tuple(n for n in settings.sizes
                                                             if n < n_train))  # fmt: skip
     job_list = hb.jobs(settings, data, out, args.seed)
@@ -211,6 +220,11 @@ def main(argv: list[str] | None = None) -> dict:
         files[job["object"]].update({k: Path(v["file"]) for k, v in result["models"].items()})
         meta[job["object"]] = {"episodes": result["episodes"], "dropped": result["dropped"]}
 
+    def ours(models: dict) -> str:
+        """The best of our estimators (MLP conditions and the fused one) by position at 100."""
+        finals = [n for n in models if n in (*hb.MLP_CONDITIONS, "mlp_fused")]
+        return min(finals, key=lambda n: models[n]["pos_mm"]["100"]["median"])
+
     def ordered(models: dict) -> dict:
         """The report's model first, then the conditions in order, sizes, baselines."""
         order = [*hb.MLP_CONDITIONS, *hb.FUSED, *hb.BASELINES]
@@ -225,18 +239,17 @@ def main(argv: list[str] | None = None) -> dict:
     # latency of every egg model at batch 1 on one thread, then the env step, in this run
     from threadpoolctl import threadpool_limits
 
-    with PairDataset.open(data["egg"]) as ds:
+    with PairDataset.open(data[ref]) as ds:
         _, val = ds.split_by_episode(0.1, args.seed)
         episodes = held_out_episodes(ds, val, 100, min(settings.episodes, 50))
     latency_ms, batched = {}, {}
     with threadpool_limits(limits=1):
-        for name in ordered(results["egg"]):
-            estimator = load_estimator(files["egg"][name])
+        for name in ordered(results[ref]):
+            estimator = load_estimator(files[ref][name])
             latency_ms[name] = latency(estimator, episodes, settings.latency_repeats,
                                        settings.latency_calls)  # fmt: skip
-        finals = [n for n in results["egg"] if n in (*hb.MLP_CONDITIONS, "mlp_fused")]
-        best = min(finals, key=lambda n: results["egg"][n]["pos_mm"]["100"]["median"])
-        batched = batched_cost(load_estimator(files["egg"][best]), episodes)
+        best = ours(results[ref])
+        batched = batched_cost(load_estimator(files[ref][best]), episodes)
         env_ms = env_step_ms(HAND_ENV_ID, args.seed, repeats=settings.latency_repeats)
 
     report: dict = {"models": {}, "latency_ms": {}, "objects": {}}
@@ -245,48 +258,56 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"\n### {obj} ({meta[obj]['episodes']} held-out episodes, {meta[obj]['dropped']} "
               f"dropped before t=100 and counted up to the drop; "
               f"{collection[obj]['pairs_in_file']} pairs)\n")  # fmt: skip
-        print("\n".join(_table(models, latency_ms if obj == "egg" else {})))
+        print("\n".join(_table(models, latency_ms if obj == ref else {})))
         report["objects"][obj] = {"models": hb.strip_values(models), **meta[obj],
                                   "pairs": collection[obj]["pairs_in_file"]}  # fmt: skip
-    report["models"] = report["objects"]["egg"]["models"]
+    report["models"] = report["objects"][ref]["models"]
     report["latency_ms"] = {k: v["median"] for k, v in latency_ms.items()}
-    egg = results["egg"]
     best_ms = latency_ms[best]["median"]
     print(f"\nenv step (same run): {env_ms['median']:.3f} ms; best MLP ({best}) {best_ms:.3f} "
           f"ms at batch 1, {env_ms['median'] / best_ms:.1f}x faster than the env step")  # fmt: skip
     print("per-hand cost of batched estimates (ms): " + ", ".join(
         f"B={k}: {v:.4f}" for k, v in batched.items()))  # fmt: skip
 
-    # data-size curve
-    sizes = {}
-    full_pairs = json.loads((out / "egg" / hb.BEST / "config.json").read_text())["n_train_rows"]
-    sizes[full_pairs] = egg[hb.BEST]
-    for pairs in settings.sizes:
-        name = f"{hb.BEST}_{hb.size_label(pairs)}"
-        n = json.loads((out / "egg" / name / "config.json").read_text())["n_train_rows"]
-        sizes[n] = egg[name]
-    size_rows = {n: {"pos_mm": r["pos_mm"]["100"]["median"], "rot_sym_deg":
-                     r["rot_sym_deg"]["100"]["median"], "rot_deg": r["rot_deg"]["100"]["median"]}
-                 for n, r in sorted(sizes.items())}  # fmt: skip
-    print(f"\n### data-size curve ({hb.BEST}, egg, t=100)\n")
-    print("| training pairs | pos mm | rot_sym deg | rot deg |\n|---|---|---|---|")
-    for n, r in size_rows.items():
-        print(f"| {n} | {_fmt(r['pos_mm'])} | {_fmt(r['rot_sym_deg'])} | {_fmt(r['rot_deg'])} |")
+    # data-size curve (the egg's)
+    size_rows: dict[int, dict] = {}
+    if has_egg:
+        egg = results["egg"]
+        sizes = {}
+        full = json.loads((out / "egg" / hb.BEST / "config.json").read_text())["n_train_rows"]
+        sizes[full] = egg[hb.BEST]
+        for pairs in settings.sizes:
+            name = f"{hb.BEST}_{hb.size_label(pairs)}"
+            n = json.loads((out / "egg" / name / "config.json").read_text())["n_train_rows"]
+            sizes[n] = egg[name]
+        size_rows = {n: {"pos_mm": r["pos_mm"]["100"]["median"], "rot_sym_deg":
+                         r["rot_sym_deg"]["100"]["median"],
+                         "rot_deg": r["rot_deg"]["100"]["median"]}
+                     for n, r in sorted(sizes.items())}  # fmt: skip
+        print(f"\n### data-size curve ({hb.BEST}, egg, t=100)\n")
+        print("| training pairs | pos mm | rot_sym deg | rot deg |\n|---|---|---|---|")
+        for n, r in size_rows.items():
+            print(f"| {n} | {_fmt(r['pos_mm'])} | {_fmt(r['rot_sym_deg'])} | "
+                  f"{_fmt(r['rot_deg'])} |")  # fmt: skip
 
-    # paired tests on the egg (per-episode position error at t=100)
+    # paired tests (per-episode error at t=100): the egg's conditions, every object's fusion
     tests = {}
     base_best = {obj: min(hb.BASELINES, key=lambda n: results[obj][n]["pos_mm"]["100"]["median"])
                  for obj in args.objects}  # fmt: skip
-    for a, b in ((best, "mlp_report"), (best, base_best["egg"]), ("mlp_palm", "mlp_report"),
-                 ("mlp_palm_noise", "mlp_palm"), ("mlp_palm_unroll", "mlp_palm_noise"),
-                 ("mlp_palm_unroll_vt", "mlp_palm_unroll")):  # fmt: skip
-        tests[f"{a} vs {b}"] = paired_test(egg[a]["pos_mm"]["100"]["values"],
-                                           egg[b]["pos_mm"]["100"]["values"])  # fmt: skip
-    for metric in ("pos_mm", "rot_sym_deg"):  # the fused estimate against its base
-        key = f"mlp_fused vs {hb.BEST}" + ("" if metric == "pos_mm" else " (rot_sym deg)")
-        tests[key] = paired_test(egg["mlp_fused"][metric]["100"]["values"],
-                                 egg[hb.BEST][metric]["100"]["values"])  # fmt: skip
-    print("\n### paired tests (egg, position at t=100 unless said, Wilcoxon signed-rank)\n")
+    if has_egg:
+        for a, b in ((best, "mlp_report"), (best, base_best["egg"]), ("mlp_palm", "mlp_report"),
+                     ("mlp_palm_noise", "mlp_palm"), ("mlp_palm_unroll", "mlp_palm_noise"),
+                     ("mlp_palm_unroll_vt", "mlp_palm_unroll")):  # fmt: skip
+            tests[f"{a} vs {b}"] = paired_test(egg[a]["pos_mm"]["100"]["values"],
+                                               egg[b]["pos_mm"]["100"]["values"])  # fmt: skip
+    for obj in args.objects:  # the fused estimate against its base
+        for metric in ("pos_mm", "rot_sym_deg"):
+            key = ("" if obj == "egg" else f"{obj}: ") + f"mlp_fused vs {hb.BEST}"
+            key += "" if metric == "pos_mm" else " (rot_sym deg)"
+            tests[key] = paired_test(results[obj]["mlp_fused"][metric]["100"]["values"],
+                                     results[obj][hb.BEST][metric]["100"]["values"])  # fmt: skip
+    print("\n### paired tests (egg unless named, position at t=100 unless said, Wilcoxon "
+          "signed-rank)\n")  # fmt: skip
     for k, v in tests.items():
         unit = "deg" if k.endswith("deg)") else "mm"
         print(f"- {k}: median difference {v['median_diff']:+.2f} {unit}, p = {v['p']:.2g}")
@@ -295,35 +316,43 @@ def main(argv: list[str] | None = None) -> dict:
           + ", ".join(f"{obj} {g}" for obj, g in gains.items()))  # fmt: skip
 
     # goals
-    b = egg[best]
-    goals = [
-        (f"{best}: median position error at t=100 <= {G['pos_mm']} mm on the egg",
-         b["pos_mm"]["100"]["median"] <= G["pos_mm"], f"{b['pos_mm']['100']['median']:.1f} mm"),
-        (f"{best}: median symmetry-aware rotation error at t=100 <= {G['rot_sym_deg']} deg",
-         b["rot_sym_deg"]["100"]["median"] <= G["rot_sym_deg"],
-         f"{b['rot_sym_deg']['100']['median']:.1f} deg (full rotation "
-         f"{b['rot_deg']['100']['median']:.1f} deg)"),
-    ]  # fmt: skip
-    for obj in args.objects:
-        mlp_obj = hb.BEST if obj != "egg" else best
-        m, bb = results[obj][mlp_obj], results[obj][base_best[obj]]
-        goals.append((f"{obj}: {mlp_obj} beats every baseline at t=100 (best baseline "
-                      f"{base_best[obj]})", m["pos_mm"]["100"]["median"] <
-                      bb["pos_mm"]["100"]["median"], f"{m['pos_mm']['100']['median']:.1f} vs "
-                      f"{bb['pos_mm']['100']['median']:.1f} mm"))  # fmt: skip
+    goals = []
+    if has_egg:
+        b = egg[best]
+        goals += [
+            (f"{best}: median position error at t=100 <= {G['pos_mm']} mm on the egg",
+             b["pos_mm"]["100"]["median"] <= G["pos_mm"],
+             f"{b['pos_mm']['100']['median']:.1f} mm"),
+            (f"{best}: median symmetry-aware rotation error at t=100 <= {G['rot_sym_deg']} deg",
+             b["rot_sym_deg"]["100"]["median"] <= G["rot_sym_deg"],
+             f"{b['rot_sym_deg']['100']['median']:.1f} deg (full rotation "
+             f"{b['rot_deg']['100']['median']:.1f} deg)"),
+        ]  # fmt: skip
+    for obj in args.objects:  # our best by position, against the best baseline in each metric
+        mine = ours(results[obj])
+        m = results[obj][mine]
+        for metric, unit, what in (("pos_mm", "mm", "position"),
+                                   ("rot_sym_deg", "deg", "symmetry-aware rotation")):  # fmt: skip
+            rival = min(hb.BASELINES, key=lambda n: results[obj][n][metric]["100"]["median"])
+            mine_v = m[metric]["100"]["median"]
+            rival_v = results[obj][rival][metric]["100"]["median"]
+            goals.append((f"{obj}: {mine} beats every baseline in {what} at t=100 (best baseline "
+                          f"{rival})", mine_v < rival_v,
+                          f"{mine_v:.1f} vs {rival_v:.1f} {unit}"))  # fmt: skip
     lat = latency_ms[best]["median"]
     goals.append((f"{best}: <= {G['latency_ms']} ms per estimate at batch 1 on one CPU thread",
                   lat <= G["latency_ms"], f"{lat:.3f} ms, env step {env_ms['median']:.3f} ms "
                   f"({env_ms['median'] / lat:.1f}x)"))  # fmt: skip
-    egg_pairs = collection["egg"]["pairs_in_file"]
-    coll = collection["egg"]
-    detail = f"{egg_pairs} pairs"
-    if coll.get("seconds"):
-        detail += (f" in {coll['seconds']:.0f} s ({coll['pairs_per_s']:.0f} pairs/s, "
-                   f"{coll.get('backend')}, {coll.get('workers')} workers)")  # fmt: skip
-    if scaling:
-        detail += f"; 2 vs 1 workers: {scaling['speedup']:.2f}x (ideal 2x)"
-    goals.append(("10 M egg pairs collected", egg_pairs >= 10_000_000, detail))
+    ref_pairs = collection[ref]["pairs_in_file"]
+    if has_egg:
+        coll = collection["egg"]
+        detail = f"{ref_pairs} pairs"
+        if coll.get("seconds"):
+            detail += (f" in {coll['seconds']:.0f} s ({coll['pairs_per_s']:.0f} pairs/s, "
+                       f"{coll.get('backend')}, {coll.get('workers')} workers)")  # fmt: skip
+        if scaling:
+            detail += f"; 2 vs 1 workers: {scaling['speedup']:.2f}x (ideal 2x)"
+        goals.append(("10 M egg pairs collected", ref_pairs >= 10_000_000, detail))
     print("\n## Goals\n")
     for text, met, det in goals:
         print(f"- [{'met' if met else 'NOT met'}] {text}: {det}")
@@ -336,8 +365,8 @@ def main(argv: list[str] | None = None) -> dict:
         "batched_ms_per_hand": batched,
         "best": best,
         "goals": [{"goal": t, "met": bool(m), "detail": d} for t, m, d in goals],
-        "episodes": meta["egg"]["episodes"],
-        "pairs": egg_pairs,
+        "episodes": meta[ref]["episodes"],
+        "pairs": ref_pairs,
         "iterations": [settings.early, settings.iterations],
         "data_size": {str(k): v for k, v in size_rows.items()},
         "paired_tests": tests,
@@ -355,8 +384,8 @@ def main(argv: list[str] | None = None) -> dict:
     json_path = args.json or out / "bench_track.json"
     with atomic_path(json_path, suffix=".json") as tmp:
         tmp.write_text(json.dumps(to_jsonable(report), indent=1))
-    curves = {k: v["curve_pos_mm"] for k, v in ordered(egg).items()}
-    _plot(curves, size_rows, out / "tracking_error.png", dt=0.04)
+    curves = {k: v["curve_pos_mm"] for k, v in ordered(results[ref]).items()}
+    _plot(curves, size_rows, out / "tracking_error.png", dt=0.04, obj=ref)
     print(
         f"\nwall time {wall:.0f} s (load average {load_before[0]:.1f} before, "
         f"{os.getloadavg()[0]:.1f} after); wrote {json_path} and {out / 'tracking_error.png'}"

@@ -43,3 +43,27 @@ def test_cli_collects_trains_evaluates_and_writes_the_documented_json(tmp_path, 
     out = capsys.readouterr().out
     assert "## Goals" in out and "### data-size curve" in out
     assert (tmp_path / "quick" / "seed0" / "tracking_error.png").is_file()
+
+
+@pytest.mark.slow
+def test_cli_runs_without_the_egg_and_gives_the_block_its_symmetry_group(tmp_path, capsys):
+    import bench_track
+
+    from predictors import hand_benchmark as hb
+    from predictors.frame_regressor import FrameRegressor
+
+    report = bench_track.main([
+        "--quick", "--objects", "block", "--pairs", "block=1500", "--iterations", "20",
+        "--scaling", "0", "--workers", "1", "--out", str(tmp_path),
+    ])  # fmt: skip
+    assert set(report["models"]) == {"mlp_report", hb.BEST, *hb.FUSED, *hb.BASELINES}
+    assert set(report["latency_ms"]) == set(report["models"]) and report["data_size"] == {}
+    assert f"block: mlp_fused vs {hb.BEST} (rot_sym deg)" in report["paired_tests"]
+    goals = [g["goal"] for g in report["goals"]]
+    assert sum(g.startswith("block: ") for g in goals) == 2  # position and rotation
+    assert not any("egg" in g for g in goals)
+    frame = FrameRegressor.load(tmp_path / "quick" / "seed0" / "block" / hb.BEST /
+                                "frame_regressor.npz")  # fmt: skip
+    assert frame.symmetry_group == "O" and frame.symmetry_axis is None
+    out = capsys.readouterr().out
+    assert "## Goals" in out and "### data-size curve" not in out
