@@ -21,6 +21,13 @@ estimation; PoseCNN's ShapeMatch-Loss is blind to the same ambiguity by matching
 points); the estimate then takes the equivalent nearest to the previous one, so the full rotation
 stays tracked.
 
+With ``uncertainty`` the network also predicts a log-precision of its position and of its
+rotation for each reading (heteroscedastic regression, Kendall and Gal 2017): the Gaussian
+negative log-likelihood of the detached errors trains those two outputs only through the errors'
+size, so hard readings do not lose weight in the mean's own loss (the pitfall of a plain
+Gaussian NLL that Seitzer et al. 2022 describe). The fused estimator then trusts each reading in
+proportion to its predicted precision, as a Kalman gain would.
+
 Written by hand (torch for training, numpy for inference) because no library fits a network to
 this target structure; the forward pass is three matrix products.
 """
@@ -165,6 +172,8 @@ class FrameRegressor(InHandEstimator):
         threads: torch CPU threads while fitting (None: torch's default).
         progress: show a tqdm bar while fitting.
         kinematics: the palm's kinematic chain (default the Shadow hand's).
+        uncertainty: also predict each reading's precision (see the module); read it with
+            :meth:`palm_estimate` ``(..., precision=True)``.
     """
 
     name = "frame_regressor"
@@ -183,6 +192,7 @@ class FrameRegressor(InHandEstimator):
         threads: int | None = None,
         progress: bool = False,
         kinematics: PalmKinematics | None = None,
+        uncertainty: bool = False,
     ) -> None:
         if symmetry_axis is not None:
             axis = np.asarray(symmetry_axis, dtype=float)
@@ -207,6 +217,7 @@ class FrameRegressor(InHandEstimator):
         if not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0):
             raise InvalidArgumentError(f"lr={lr!r}; pass a positive number")
         self.symmetry_axis = symmetry_axis
+        self.uncertainty = bool(uncertainty)
         self.hidden = hidden
         self.iterations, self.batch_size, self.lr = int(iterations), int(batch_size), float(lr)
         self.seed, self.threads, self.progress = int(seed), threads, progress
@@ -300,7 +311,7 @@ class FrameRegressor(InHandEstimator):
 
     def _train(self, torch, x: np.ndarray, y: np.ndarray, pos_std: np.ndarray) -> None:
         torch.manual_seed(self.seed)
-        widths = (x.shape[1], *self.hidden, 3 + self.rotation_dim)
+        widths = (x.shape[1], *self.hidden, 3 + self.rotation_dim + 2 * self.uncertainty)
         layers: list[Any] = []
         for i in range(len(widths) - 1):
             layers.append(torch.nn.Linear(widths[i], widths[i + 1]))
@@ -318,11 +329,21 @@ class FrameRegressor(InHandEstimator):
 
             bar = tqdm(total=self.iterations, unit="it", desc="frame regressor", dynamic_ncols=True)
         self.history = []
+        # the NLL's log-precision weights: half the error's dimensions (3-D position; a 2-D
+        # tangent for an axis, 3-D for a full rotation)
+        dims = torch.tensor([1.5, 1.0 if self.symmetry_axis is not None else 1.5])
         for it in range(self.iterations):
             batch = torch.from_numpy(rng.integers(0, len(xt), self.batch_size))
             out, target = net(xt[batch]), yt[batch]
+            rd = self.rotation_dim
             loss = torch.nn.functional.smooth_l1_loss(out[:, :3], target[:, :3] / scale)
-            loss = loss + self._rotation_loss(torch, out[:, 3:], target[:, 3:])
+            rotation = self._rotation_loss(torch, out[:, 3 : 3 + rd], target[:, 3:])
+            loss = loss + rotation.mean()
+            if self.uncertainty:  # Gaussian NLL of the detached errors: trains the precisions
+                log_precision = out[:, 3 + rd :].clamp(-15.0, 15.0)
+                errors = torch.stack([0.5 * ((out[:, :3] - target[:, :3] / scale) ** 2).sum(-1),
+                                      rotation], -1).detach()  # fmt: skip
+                loss = loss + (log_precision.exp() * errors - dims * log_precision).sum(-1).mean()
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -334,44 +355,63 @@ class FrameRegressor(InHandEstimator):
         if bar is not None:
             bar.close()
         self._weights = [p.detach().numpy().astype(np.float64).copy() for p in net.parameters()]
+        if self.uncertainty:  # the median precision of the fit rows: weights are relative to it
+            sample = x[rng.choice(len(x), min(len(x), 50_000), replace=False)]
+            log_precision = np.clip(self._forward(sample)[:, -2:], -15.0, 15.0)
+            self._norm["precision_median"] = np.median(np.exp(log_precision), 0)
 
     def _rotation_loss(self, torch, out, target):
+        """Per-row rotation loss ``(B,)``."""
         if self.symmetry_axis is not None:  # 1 - |cos| of the axes, blind to head and tail
             a = torch.nn.functional.normalize(out, dim=-1)
-            return (1.0 - (a * target).sum(-1).abs()).mean()
+            return 1.0 - (a * target).sum(-1).abs()
         r_hat, r = _sixd_to_matrix(out), _sixd_to_matrix(target)
         if self.symmetries is None:
-            return ((r_hat - r) ** 2).sum((-2, -1)).mean() / 8.0  # chordal: 1 at 90 deg
+            return ((r_hat - r) ** 2).sum((-2, -1)) / 8.0  # chordal: 1 at 90 deg
         if self._group_matrices is None or self._group_matrices.dtype != r.dtype:
             self._group_matrices = torch.as_tensor(Q.to_matrix(self.symmetries), dtype=r.dtype)
         equivalents = r[:, None] @ self._group_matrices[None]  # (B, G, 3, 3): R g
         chordal = ((r_hat[:, None] - equivalents) ** 2).sum((-2, -1))
-        return chordal.min(1).values.mean() / 8.0
+        return chordal.min(1).values / 8.0
 
     # -- inference ----------------------------------------------------------------------------
 
-    def palm_estimate(self, reading: Any) -> tuple[np.ndarray, np.ndarray]:
+    def _forward(self, h: np.ndarray) -> np.ndarray:
+        """The network's raw outputs for standardised inputs ``(B, 68)``."""
+        w = self._weights
+        for i in range(0, len(w) - 2, 2):
+            h = np.tanh(h @ w[i].T + w[i + 1])
+        return h @ w[-2].T + w[-1]
+
+    def palm_estimate(self, reading: Any, precision: bool = False) -> tuple[np.ndarray, ...]:
         """Per-frame estimates for readings ``(B, ...)``: palm-frame position ``(B, 3)`` (m) and
         the symmetry axis ``(B, 3)`` (unit) or the orientation quaternion ``(B, 4)`` (with a
-        symmetry group: one of the equivalent rotations)."""
+        symmetry group: one of the equivalent rotations). With ``precision`` (a regressor
+        fitted with ``uncertainty``) also ``(B, 2)``: the predicted precision of the position
+        and of the rotation, relative to their medians over the fit rows (2: twice as sure)."""
         self._require_fitted()
         reading = HandReading.coerce(reading)
         if reading.joints.ndim != 2:
             raise InvalidArgumentError(
                 f"readings must be batched (B, 24); got joints of shape {reading.joints.shape}"
             )
+        if precision and not self.uncertainty:
+            raise InvalidArgumentError(
+                "this regressor predicts no precision; fit one with FrameRegressor(..., "
+                "uncertainty=True)"
+            )
         reading.check(self.requires)
-        h = (self._inputs(reading) - self._norm["x_mean"]) / self._norm["x_std"]
-        w = self._weights
-        for i in range(0, len(w) - 2, 2):
-            h = np.tanh(h @ w[i].T + w[i + 1])
-        out = h @ w[-2].T + w[-1]
+        out = self._forward((self._inputs(reading) - self._norm["x_mean"]) / self._norm["x_std"])
+        rd = self.rotation_dim
         position = out[:, :3] * self._norm["pos_std"]
         if self.symmetry_axis is not None:
-            rot = out[:, 3:] / (np.linalg.norm(out[:, 3:], axis=-1, keepdims=True) + 1e-300)
+            rot = out[:, 3:6] / (np.linalg.norm(out[:, 3:6], axis=-1, keepdims=True) + 1e-300)
         else:
-            rot = matrix_to_quaternion(_sixd_to_matrix(out[:, 3:]))
-        return position, rot
+            rot = matrix_to_quaternion(_sixd_to_matrix(out[:, 3 : 3 + rd]))
+        if not precision:
+            return position, rot
+        relative = np.exp(np.clip(out[:, 3 + rd :], -15.0, 15.0)) / self._norm["precision_median"]
+        return position, rot, relative
 
     def predict_batch(self, previous, current, object_prev: np.ndarray) -> np.ndarray:
         """The per-frame pose at ``current`` ``(B, 7)``; ``object_prev`` gives only the spin
@@ -394,7 +434,7 @@ class FrameRegressor(InHandEstimator):
     def config(self) -> dict[str, Any]:
         return {
             "symmetry_axis": None if self.symmetry_axis is None else list(self.symmetry_axis),
-            "symmetry_group": self.symmetry_group,
+            "symmetry_group": self.symmetry_group, "uncertainty": self.uncertainty,
             "hidden": list(self.hidden), "iterations": self.iterations,
             "batch_size": self.batch_size, "lr": self.lr, "seed": self.seed,
         }  # fmt: skip

@@ -7,6 +7,11 @@ it a share ``position_gain`` of the way to the per-frame position and ``rotation
 geodesic way to the per-frame orientation (for a symmetric object: to its axis, keeping the
 spin). The gains are chosen on episodes held out from the per-frame regressor's fit
 (:meth:`FusedEstimator.fit`), by the open-loop error at ``horizon`` steps.
+
+If the regressor predicts its precision per reading (``FrameRegressor(uncertainty=True)``) each
+step's shares are the gains times that precision relative to its median (capped at 1): a
+reading the regressor is four times as sure of moves the estimate four times as far, as a
+Kalman gain ``P / (P + R) ~ P / R`` does when the measurement noise ``R`` dominates.
 """
 
 from __future__ import annotations
@@ -52,6 +57,8 @@ class FusedEstimator(InHandEstimator):
         tune_fraction: share of the fit rows' episodes held out to choose the gains.
         horizon: the open-loop step whose median error the gains minimise (position / 10 mm +
             symmetry-aware rotation / 5.7 deg, the in-hand benchmark's goals as units).
+        weighted: scale each step's shares by the regressor's predicted precision (see the
+            module); None: whenever the regressor predicts one.
     """
 
     name = "fused"
@@ -66,6 +73,7 @@ class FusedEstimator(InHandEstimator):
         tune_fraction: float = 0.1,
         horizon: int = 100,
         seed: int = 0,
+        weighted: bool | None = None,
     ) -> None:
         if not isinstance(base, InHandEstimator) or isinstance(base, FusedEstimator):
             raise InvalidArgumentError(
@@ -77,6 +85,12 @@ class FusedEstimator(InHandEstimator):
             raise InvalidArgumentError(f"tune_fraction={tune_fraction}; pass a share in (0, 1)")
         if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
             raise InvalidArgumentError(f"horizon={horizon!r}; pass a positive step count")
+        if weighted and not frame.uncertainty:
+            raise InvalidArgumentError(
+                "weighted=True needs a regressor that predicts its precision; pass "
+                "FrameRegressor(..., uncertainty=True) or weighted=False"
+            )
+        self.weighted = frame.uncertainty if weighted is None else bool(weighted)
         self.base, self.frame = base, frame
         self.position_gain = _check_gain("position_gain", position_gain)
         self.rotation_gain = _check_gain("rotation_gain", rotation_gain)
@@ -182,12 +196,17 @@ class FusedEstimator(InHandEstimator):
 
     def _frame_at(self, reading: HandReading):
         """For readings ``(B, ...)``: the per-frame position ``(B, 3)`` and rotation, the palm
-        poses ``(B, 7)`` and which rows are finite (the others are estimated at zero joints)."""
+        poses ``(B, 7)``, which rows are finite (the others are estimated at zero joints) and
+        the shares' weights ``(B, 2)`` (position, rotation; ones unless ``weighted``)."""
         finite = np.isfinite(reading.joints).all(-1)
         joints = np.where(finite[:, None], reading.joints, 0.0)
         clean = HandReading(joints, *(np.nan_to_num(a) for a in reading[1:]))
-        position, rotation = self.frame.palm_estimate(clean)
-        return position, rotation, self.frame.kinematics.poses(joints), finite
+        if self.weighted:
+            position, rotation, weights = self.frame.palm_estimate(clean, precision=True)
+        else:
+            position, rotation = self.frame.palm_estimate(clean)
+            weights = np.ones((len(joints), 2))
+        return position, rotation, self.frame.kinematics.poses(joints), finite, weights
 
     def _track_gains(self, episodes, pg: float, rg: float, steps: int, frames) -> np.ndarray:
         """Open-loop estimates ``(E, 7)`` at ``steps`` with the given gains."""
@@ -202,12 +221,15 @@ class FusedEstimator(InHandEstimator):
 
     # -- inference ----------------------------------------------------------------------------
 
-    def _pull(self, nxt, position, rotation, palm, finite, pg: float, rg: float) -> np.ndarray:
-        """World poses ``(B, 7)``: ``nxt`` pulled towards the per-frame palm-frame estimates."""
+    def _pull(self, nxt, position, rotation, palm, finite, weights, pg: float, rg: float):
+        """World poses ``(B, 7)``: ``nxt`` pulled towards the per-frame palm-frame estimates
+        (each row's shares: the gains times its weights, at most 1)."""
         if pg == 0 and rg == 0:
             return nxt
-        state = pull_towards(Q.relative(palm, nxt), position, rotation, pg, rg,
-                             self.frame.symmetry_axis, self.frame.symmetries)  # fmt: skip
+        shares = np.minimum(1.0, weights * np.array([pg, rg]))
+        state = pull_towards(Q.relative(palm, nxt), position, rotation, shares[:, :1],
+                             shares[:, 1:], self.frame.symmetry_axis,
+                             self.frame.symmetries)  # fmt: skip
         out = Q.compose(palm, state)
         out[~finite] = np.nan
         return out
@@ -241,6 +263,7 @@ class FusedEstimator(InHandEstimator):
             "position_gain": self.position_gain, "rotation_gain": self.rotation_gain,
             "tune_fraction": self.tune_fraction, "horizon": self.horizon, "seed": self.seed,
             "frame": self.frame.config(), "base_suffix": suffix, "tuning": self.tuning,
+            "weighted": self.weighted,
         }  # fmt: skip
         arrays = {f"frame_{k}": v for k, v in self.frame.arrays().items()}
         arrays["base_bytes"] = base_bytes
@@ -258,6 +281,7 @@ class FusedEstimator(InHandEstimator):
                 f.write(arrays["base_bytes"].tobytes())
             base = load_estimator(base_file)
         out = cls(base, frame, config["position_gain"], config["rotation_gain"],
-                  config["tune_fraction"], config["horizon"], config["seed"])  # fmt: skip
+                  config["tune_fraction"], config["horizon"], config["seed"],
+                  config.get("weighted", False))  # fmt: skip
         out.tuning = list(config.get("tuning", []))
         return out

@@ -163,6 +163,49 @@ def test_a_rotation_known_up_to_the_cube_group_is_tracked_in_full(cube_dataset):
     assert loaded.symmetry_group == "O" and loaded.symmetries.shape == (24, 4)
 
 
+@pytest.fixture(scope="module")
+def mixed_dataset(tmp_path_factory):
+    """Pairs whose pose the reading fixes where the first joint is positive, and which carry a
+    random 5 mm / 20 deg disturbance the reading cannot see where it is not."""
+    data = determined_pairs(60, seed=1)
+    rng = np.random.default_rng(7)
+    blind = data["joints"][:, 0] <= 0
+    turn = Rotation.random(int(blind.sum()), random_state=8).as_rotvec()
+    turn *= np.radians(20) / np.linalg.norm(turn, axis=1, keepdims=True)
+    offset = rng.normal(size=(int(blind.sum()), 3)) * 0.005
+    disturbance = np.concatenate([Q.from_rotvec(turn), offset], 1)
+    data["object"] = data["object"].copy()
+    data["object"][blind] = Q.compose(data["object"][blind], disturbance)
+    path = _write(tmp_path_factory.mktemp("fused") / "mixed.h5", data, 60)
+    with PairDataset.open(path) as ds:
+        yield ds
+
+
+def test_the_predicted_precision_tells_readings_that_fix_the_pose_from_blind_ones(
+    mixed_dataset, tmp_path
+):
+    rows = np.flatnonzero(mixed_dataset.episode_ids < 48)
+    held = np.flatnonzero(mixed_dataset.episode_ids >= 48)
+    frame = FrameRegressor(AXIS, hidden=(64, 64), iterations=1500, batch_size=256,
+                           uncertainty=True).fit(mixed_dataset, rows)  # fmt: skip
+    pairs = mixed_dataset.read(held)
+    _, _, precision = frame.palm_estimate(HandReading.from_pairs(pairs), precision=True)
+    sure = pairs["joints"][:, 0] > 0
+    ratio = np.median(precision[sure], 0) / np.median(precision[~sure], 0)
+    assert (ratio > 1.5).all()  # measured 2.4 (position), 2.6 (axis); 1 if it cannot tell
+    # the fused estimate weighs each step by it, and keeps doing so through its file
+    fused = FusedEstimator(ConstantPose(), frame, 0.1, 0.1).fit(mixed_dataset, rows)
+    assert fused.weighted
+    unweighted = FusedEstimator(ConstantPose(), frame, 0.1, 0.1, weighted=False)
+    episodes = held_out_episodes(mixed_dataset, held, 20)
+    start, hands = episodes.poses[:, 0], episodes.hands.take((slice(None), slice(0, 21)))
+    track = fused.track(start, hands)
+    assert not np.allclose(track, unweighted.fit(mixed_dataset, rows).track(start, hands))
+    loaded = load_estimator(fused.save(tmp_path / "weighted.npz"))
+    assert loaded.weighted and loaded.frame.uncertainty
+    np.testing.assert_allclose(loaded.track(start, hands), track, atol=1e-12)
+
+
 def _errors(episodes, estimate, t):
     ok = episodes.lengths >= t
     truth, est = episodes.poses[ok, t], estimate[ok, t]
@@ -237,6 +280,11 @@ def test_bad_input_says_what_to_do(dataset):
         FrameRegressor(None, "cube")
     with pytest.raises(InvalidArgumentError, match="symmetry_axis=None with a group"):
         FrameRegressor((0, 0, 1), "O")
+    plain = FrameRegressor(hidden=(4,), iterations=1).fit(dataset, np.arange(50))
+    with pytest.raises(InvalidArgumentError, match="uncertainty=True"):
+        plain.palm_estimate(HandReading.from_pairs(dataset.read(np.arange(2))), precision=True)
+    with pytest.raises(InvalidArgumentError, match="uncertainty=True"):
+        FusedEstimator(ConstantPose(), plain, weighted=True)
     with pytest.raises(InvalidArgumentError, match="position_gain"):
         FusedEstimator(ConstantPose(), FrameRegressor(), position_gain=1.5)
     with pytest.raises(InvalidArgumentError, match="FrameRegressor"):
