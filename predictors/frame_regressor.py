@@ -135,9 +135,10 @@ def pull_towards(
 
     ``state`` ``(B, 7)`` palm-frame poses; ``position`` ``(B, 3)`` m; ``rotation`` ``(B, 3)``
     the body's symmetry axis in the palm frame (with ``symmetry_axis``) or ``(B, 4)`` a
-    quaternion. Gains in [0, 1]: 0 keeps ``state``, 1 takes the estimate (with a symmetry axis
-    the spin about it stays ``state``'s). ``symmetries`` ``(G, 4)``: the shape's self-rotations
-    (body frame); the quaternion is first replaced by its equivalent nearest to ``state``'s.
+    quaternion. Gains in [0, 1] (scalars, or ``(B, 1)`` per row): 0 keeps ``state``, 1 takes
+    the estimate (with a symmetry axis the spin about it stays ``state``'s). ``symmetries``
+    ``(G, 4)``: the shape's self-rotations (body frame); the quaternion is first replaced by its
+    equivalent nearest to ``state``'s.
     """
     x = (1.0 - position_gain) * state[:, 4:] + position_gain * position
     q = state[:, :4]

@@ -23,7 +23,9 @@ report's model is evaluated too, as in its Figs. 9-15):
   ``mlp_fused``: ``mlp_palm_unroll_vt`` pulled towards it each step
   (:class:`predictors.fused_estimator.FusedEstimator`), fitted in the same job as the full
   ``mlp_palm_unroll_vt`` (every object): the regressor on the training rows less a tenth of
-  their episodes, the gains on that tenth.
+  their episodes, the gains on that tenth; the regressor predicts its precision per reading and
+  the fusion weighs each step by it (``uncertainty=True``, ``weighted``), the block's loss and
+  estimate are blind to the cube's 24 self-rotations (``symmetry_group="O"``).
 
 Every condition trains for the same number of iterations (50k by default, half the report's
 100k, to keep the run practical on two cores) on the same number of (pair, step) evaluations
@@ -129,7 +131,8 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
         names = list(MLP_CONDITIONS) if obj == "egg" else ["mlp_report", BEST]
         for name in names:
             fused = settings.frame_iterations if name == BEST else 0
-            # the regressor's symmetry group is in the job, so a cached run without it is redone
+            # the regressor's symmetry group and precision are in the job, so a cached run
+            # without them is redone
             group = HAND_OBJECTS[obj].symmetry_group if fused else None
             evaluate = [settings.iterations]
             if name == "mlp_report":
@@ -139,7 +142,8 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
                                  model=model_options(name, settings.iterations),
                                  iterations=settings.iterations, evaluate=evaluate,
                                  train_pairs=None, seed=seed, episodes=settings.episodes,
-                                 fused=fused, symmetry_group=group))  # fmt: skip
+                                 fused=fused, symmetry_group=group,
+                                 frame_uncertainty=bool(fused)))  # fmt: skip
         if obj == "egg":
             for pairs in settings.sizes:
                 label = f"{BEST}_{size_label(pairs)}"
@@ -189,13 +193,15 @@ def _fit_fused(job: dict, train: np.ndarray) -> None:
     from predictors.pose_estimator import load_estimator
 
     files = model_files(job)
-    group = job.get("symmetry_group")
+    group, uncertainty = job.get("symmetry_group"), job.get("frame_uncertainty", False)
     if all(files[name].is_file() for name in FUSED):
-        if FrameRegressor.load(files["frame_regressor"]).symmetry_group == group:
+        cached = FrameRegressor.load(files["frame_regressor"])
+        if (cached.symmetry_group, cached.uncertainty) == (group, uncertainty):
             return
     base = load_estimator(_checkpoint(job, job["iterations"]))
     frame = FrameRegressor(HAND_OBJECTS[job["object"]].symmetry_axis, group,
-                           iterations=job["fused"], seed=job["seed"], threads=1)  # fmt: skip
+                           iterations=job["fused"], seed=job["seed"], threads=1,
+                           uncertainty=uncertainty)  # fmt: skip
     fused = FusedEstimator(base, frame, seed=job["seed"]).fit(job["data"], train)
     frame.save(files["frame_regressor"])
     fused.save(files["mlp_fused"])

@@ -64,6 +64,6 @@ def test_cli_runs_without_the_egg_and_gives_the_block_its_symmetry_group(tmp_pat
     assert not any("egg" in g for g in goals)
     frame = FrameRegressor.load(tmp_path / "quick" / "seed0" / "block" / hb.BEST /
                                 "frame_regressor.npz")  # fmt: skip
-    assert frame.symmetry_group == "O" and frame.symmetry_axis is None
+    assert frame.symmetry_group == "O" and frame.symmetry_axis is None and frame.uncertainty
     out = capsys.readouterr().out
     assert "## Goals" in out and "### data-size curve" not in out
