@@ -236,7 +236,8 @@ def main(argv: list[str] | None = None) -> dict:
 
         return {k: models[k] for k in sorted(models, key=key)}
 
-    # latency of every egg model at batch 1 on one thread, then the env step, in this run
+    # latency of every model of the egg (else the first object) at batch 1 on one thread, then
+    # the env step, in this run
     from threadpoolctl import threadpool_limits
 
     with PairDataset.open(data[ref]) as ds:
