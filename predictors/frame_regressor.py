@@ -333,10 +333,10 @@ class FrameRegressor(InHandEstimator):
         # the NLL's log-precision weights: half the error's dimensions (3-D position; a 2-D
         # tangent for an axis, 3-D for a full rotation)
         dims = torch.tensor([1.5, 1.0 if self.symmetry_axis is not None else 1.5])
+        rd = self.rotation_dim
         for it in range(self.iterations):
             batch = torch.from_numpy(rng.integers(0, len(xt), self.batch_size))
             out, target = net(xt[batch]), yt[batch]
-            rd = self.rotation_dim
             loss = torch.nn.functional.smooth_l1_loss(out[:, :3], target[:, :3] / scale)
             rotation = self._rotation_loss(torch, out[:, 3 : 3 + rd], target[:, 3:])
             loss = loss + rotation.mean()
@@ -405,10 +405,11 @@ class FrameRegressor(InHandEstimator):
         out = self._forward((self._inputs(reading) - self._norm["x_mean"]) / self._norm["x_std"])
         rd = self.rotation_dim
         position = out[:, :3] * self._norm["pos_std"]
+        rot = out[:, 3 : 3 + rd]
         if self.symmetry_axis is not None:
-            rot = out[:, 3:6] / (np.linalg.norm(out[:, 3:6], axis=-1, keepdims=True) + 1e-300)
+            rot = rot / (np.linalg.norm(rot, axis=-1, keepdims=True) + 1e-300)
         else:
-            rot = matrix_to_quaternion(_sixd_to_matrix(out[:, 3 : 3 + rd]))
+            rot = matrix_to_quaternion(_sixd_to_matrix(rot))
         if not precision:
             return position, rot
         relative = np.exp(np.clip(out[:, 3 + rd :], -15.0, 15.0)) / self._norm["precision_median"]

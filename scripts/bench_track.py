@@ -225,6 +225,10 @@ def main(argv: list[str] | None = None) -> dict:
         finals = [n for n in models if n in (*hb.MLP_CONDITIONS, "mlp_fused")]
         return min(finals, key=lambda n: models[n]["pos_mm"]["100"]["median"])
 
+    def best_baseline(obj: str, metric: str) -> str:
+        """The baseline with the least median ``metric`` at t=100 on ``obj``."""
+        return min(hb.BASELINES, key=lambda n: results[obj][n][metric]["100"]["median"])
+
     def ordered(models: dict) -> dict:
         """The report's model first, then the conditions in order, sizes, baselines."""
         order = [*hb.MLP_CONDITIONS, *hb.FUSED, *hb.BASELINES]
@@ -293,11 +297,10 @@ def main(argv: list[str] | None = None) -> dict:
 
     # paired tests (per-episode error at t=100): the egg's conditions, every object's fusion
     tests = {}
-    base_best = {obj: min(hb.BASELINES, key=lambda n: results[obj][n]["pos_mm"]["100"]["median"])
-                 for obj in args.objects}  # fmt: skip
     if has_egg:
-        for a, b in ((best, "mlp_report"), (best, base_best["egg"]), ("mlp_palm", "mlp_report"),
-                     ("mlp_palm_noise", "mlp_palm"), ("mlp_palm_unroll", "mlp_palm_noise"),
+        for a, b in ((best, "mlp_report"), (best, best_baseline("egg", "pos_mm")),
+                     ("mlp_palm", "mlp_report"), ("mlp_palm_noise", "mlp_palm"),
+                     ("mlp_palm_unroll", "mlp_palm_noise"),
                      ("mlp_palm_unroll_vt", "mlp_palm_unroll")):  # fmt: skip
             tests[f"{a} vs {b}"] = paired_test(egg[a]["pos_mm"]["100"]["values"],
                                                egg[b]["pos_mm"]["100"]["values"])  # fmt: skip
@@ -334,7 +337,7 @@ def main(argv: list[str] | None = None) -> dict:
         m = results[obj][mine]
         for metric, unit, what in (("pos_mm", "mm", "position"),
                                    ("rot_sym_deg", "deg", "symmetry-aware rotation")):  # fmt: skip
-            rival = min(hb.BASELINES, key=lambda n: results[obj][n][metric]["100"]["median"])
+            rival = best_baseline(obj, metric)
             mine_v = m[metric]["100"]["median"]
             rival_v = results[obj][rival][metric]["100"]["median"]
             goals.append((f"{obj}: {mine} beats every baseline in {what} at t=100 (best baseline "
