@@ -59,6 +59,15 @@ class PalmKinematics:
         self._first_position = first[4:] if first is not None else None
         self._first = first
         self._identity_suffix = bool(np.allclose(self.suffix, [1, 0, 0, 0, 0, 0, 0]))
+        # pose()'s chain as contiguous (position, quaternion, axis, index) per hinge, and its
+        # one-entry cache: a tracker asks for the same joints' pose more than once a step
+        self._steps = [
+            (np.ascontiguousarray(off[4:]), np.ascontiguousarray(off[:4]),
+             np.ascontiguousarray(axis), int(index))
+            for off, axis, index in zip([first, *self.offsets[1:]] if first is not None else [],
+                                        self.axes, self.qpos, strict=True)
+        ]  # fmt: skip
+        self._last: tuple[bytes, np.ndarray] | None = None
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel, body: str = "robot0:palm") -> PalmKinematics:
@@ -123,19 +132,26 @@ class PalmKinematics:
 
     def pose(self, joints: np.ndarray) -> np.ndarray:
         """World pose ``(7,)`` for one joint vector ``(n,)`` (rad), on MuJoCo's own pose
-        functions: the same value as :meth:`poses` at a fraction of numpy's per-call cost."""
+        functions: the same value as :meth:`poses` at a fraction of numpy's per-call cost (the
+        last joints' pose is kept, so asking again for the same joints costs a copy)."""
+        joints = np.asarray(joints)
+        key = joints.tobytes()
+        if self._last is not None and self._last[0] == key:
+            return self._last[1].copy()
+        out = np.empty(7)
         pos, quat = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
-        p2, q2, turn = np.empty(3), np.empty(4), np.empty(4)
-        for i in range(len(self.qpos)):
-            off = self.offsets[i] if i else self._first
-            mujoco.mju_mulPose(p2, q2, pos, quat, off[4:], off[:4])
-            mujoco.mju_axisAngle2Quat(turn, self.axes[i], float(joints[self.qpos[i]]))
+        p2, q2, turn = out[4:], out[:4], np.empty(4)
+        for off_pos, off_quat, axis, index in self._steps:
+            mujoco.mju_mulPose(p2, q2, pos, quat, off_pos, off_quat)
+            mujoco.mju_axisAngle2Quat(turn, axis, float(joints[index]))
             mujoco.mju_mulQuat(quat, q2, turn)
             pos[:] = p2
-        if len(self.qpos) == 0 or not self._identity_suffix:
+        if self._steps and self._identity_suffix:
+            out[:4], out[4:] = quat, pos
+        else:
             mujoco.mju_mulPose(p2, q2, pos, quat, self.suffix[4:], self.suffix[:4])
-            pos, quat = p2, q2
-        return np.concatenate([quat, pos])
+        self._last = (key, out.copy())
+        return out
 
     def state(self) -> dict[str, np.ndarray]:
         """The chain's constants (for saving with a model); :meth:`from_state` restores it."""

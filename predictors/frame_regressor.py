@@ -29,7 +29,7 @@ Gaussian NLL that Seitzer et al. 2022 describe). The fused estimator then trusts
 proportion to its predicted precision, as a Kalman gain would.
 
 Written by hand (torch for training, numpy for inference) because no library fits a network to
-this target structure; the forward pass is three matrix products.
+this target structure; the forward pass is three float32 matrix products.
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from kopt_gym import quaternion as Q
@@ -224,7 +225,8 @@ class FrameRegressor(InHandEstimator):
         self.seed, self.threads, self.progress = int(seed), threads, progress
         self.kinematics = kinematics if kinematics is not None else shadow_palm()
         self._group_matrices = None  # torch (G, 3, 3) while fitting
-        self._weights: list[np.ndarray] | None = None
+        self._weights: list[np.ndarray] | None = None  # float64 (the files' copy)
+        self._layers: list[tuple[np.ndarray, np.ndarray]] = []  # float32 (W^T, b) for inference
         self._norm: dict[str, np.ndarray] = {}
         self.history: list[float] = []
 
@@ -355,7 +357,7 @@ class FrameRegressor(InHandEstimator):
                 bar.update()
         if bar is not None:
             bar.close()
-        self._weights = [p.detach().numpy().astype(np.float64).copy() for p in net.parameters()]
+        self._set_weights([p.detach().numpy().astype(np.float64) for p in net.parameters()])
         if self.uncertainty:  # the median precision of the fit rows: weights are relative to it
             sample = x[rng.choice(len(x), min(len(x), 50_000), replace=False)]
             log_precision = np.clip(self._forward(sample)[:, -2:], -15.0, 15.0)
@@ -377,12 +379,24 @@ class FrameRegressor(InHandEstimator):
 
     # -- inference ----------------------------------------------------------------------------
 
+    def _set_weights(self, weights: list[np.ndarray]) -> None:
+        """Keep the fitted weights (float64, for files) and their float32 layers (the network
+        was trained in float32, so inference in it loses nothing and costs half)."""
+        self._weights = [np.array(w, dtype=np.float64) for w in weights]
+        pairs = zip(self._weights[::2], self._weights[1::2], strict=True)
+        self._layers = [
+            (np.ascontiguousarray(w.T, dtype=np.float32), b.astype(np.float32)) for w, b in pairs
+        ]
+
     def _forward(self, h: np.ndarray) -> np.ndarray:
-        """The network's raw outputs for standardised inputs ``(B, 68)``."""
-        w = self._weights
-        for i in range(0, len(w) - 2, 2):
-            h = np.tanh(h @ w[i].T + w[i + 1])
-        return h @ w[-2].T + w[-1]
+        """The network's raw outputs ``(B, K)`` for standardised inputs ``(B, 68)``."""
+        h = h.astype(np.float32)
+        last = len(self._layers) - 1
+        for i, (w, b) in enumerate(self._layers):
+            h = h @ w + b
+            if i < last:
+                np.tanh(h, out=h)
+        return h.astype(np.float64)
 
     def palm_estimate(self, reading: Any, precision: bool = False) -> tuple[np.ndarray, ...]:
         """Per-frame estimates for readings ``(B, ...)``: palm-frame position ``(B, 3)`` (m) and
@@ -414,6 +428,33 @@ class FrameRegressor(InHandEstimator):
             return position, rot
         relative = np.exp(np.clip(out[:, 3 + rd :], -15.0, 15.0)) / self._norm["precision_median"]
         return position, rot, relative
+
+    def _estimate_one(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`palm_estimate` of one reading's inputs ``x`` ``(68,)`` (joints, velocities,
+        targets; finite), for a controller's batch-1 loop: the position ``(3,)``, the axis
+        ``(3,)`` or quaternion ``(4,)`` and the relative precisions ``(2,)`` (ones without
+        ``uncertainty``)."""
+        nm = self._norm
+        out = self._forward(((x - nm["x_mean"]) / nm["x_std"])[None])[0]
+        rd = self.rotation_dim
+        position, rot = out[:3] * nm["pos_std"], out[3 : 3 + rd]
+        if self.symmetry_axis is not None:
+            rot = rot / (math.sqrt(rot @ rot) + 1e-300)
+        else:  # Gram-Schmidt as _sixd_to_matrix, on MuJoCo's 3-vector functions
+            m = np.empty((3, 3))
+            a, b = rot[:3] / (math.sqrt(rot[:3] @ rot[:3]) + 1e-12), rot[3:6]
+            b = b - (a @ b) * a
+            b = b / (math.sqrt(b @ b) + 1e-12)
+            c = np.empty(3)
+            mujoco.mju_cross(c, a, b)
+            m[:, 0], m[:, 1], m[:, 2] = a, b, c
+            quat = np.empty(4)
+            mujoco.mju_mat2Quat(quat, m.ravel())
+            rot = quat if quat[0] >= 0 else -quat
+        if not self.uncertainty:
+            return position, rot, np.ones(2)
+        log_p = [min(15.0, max(-15.0, v)) for v in out[3 + rd :]]
+        return position, rot, np.exp(log_p) / nm["precision_median"]
 
     def predict_batch(self, previous, current, object_prev: np.ndarray) -> np.ndarray:
         """The per-frame pose at ``current`` ``(B, 7)``; ``object_prev`` gives only the spin
@@ -456,7 +497,7 @@ class FrameRegressor(InHandEstimator):
         )
         out = cls(**config, kinematics=kin)
         n = sum(1 for k in arrays if k[0] == "w" and k[1:].isdigit())
-        out._weights = [np.asarray(arrays[f"w{i}"], dtype=np.float64) for i in range(n)]
+        out._set_weights([np.asarray(arrays[f"w{i}"]) for i in range(n)])
         out._norm = {k[5:]: np.asarray(v) for k, v in arrays.items() if k.startswith("norm_")}
         return out
 

@@ -12,21 +12,29 @@ If the regressor predicts its precision per reading (``FrameRegressor(uncertaint
 step's shares are the gains times that precision relative to its median (capped at 1): a
 reading the regressor is four times as sure of moves the estimate four times as far, as a
 Kalman gain ``P / (P + R) ~ P / R`` does when the measurement noise ``R`` dominates.
+
+Tracking one hand (:meth:`FusedEstimator.predict` after a ``(7,)`` reset, a controller's loop)
+runs the base's own batch-1 path, the regressor's float32 forward pass and the pull on MuJoCo's
+pose functions, and hands the pulled pose back to the base (:meth:`InHandEstimator.correct`);
+many hands at once run the same maths batched in numpy.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from pathlib import Path
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from kopt_gym import metrics
 from kopt_gym import quaternion as Q
 from kopt_gym.errors import InvalidArgumentError, NotFittedError
+from kopt_gym.hand_kinematics import PalmKinematics
 from kopt_gym.hand_pairs import PairDataset
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 from predictors.frame_regressor import FrameRegressor, pull_towards
@@ -96,6 +104,16 @@ class FusedEstimator(InHandEstimator):
         self.rotation_gain = _check_gain("rotation_gain", rotation_gain)
         self.tune_fraction, self.horizon, self.seed = float(tune_fraction), int(horizon), seed
         self.requires = tuple(sorted(set(base.requires) | set(frame.requires)))
+        axis = frame.symmetry_axis
+        self._axis = None if axis is None else np.asarray(axis, dtype=np.float64)
+        # the base's palm chain when it is the frame's: its cached pose of this step's joints
+        # then serves both (the batch-1 path's palm pose is computed once per step)
+        kin = getattr(base, "kinematics", None)
+        same = isinstance(kin, PalmKinematics) and all(
+            np.array_equal(a, b)
+            for a, b in zip(kin.state().values(), frame.kinematics.state().values(), strict=True)
+        )
+        self._kinematics = kin if same else frame.kinematics
         self.tuning: list[dict[str, float]] = []
 
     @property
@@ -236,9 +254,94 @@ class FusedEstimator(InHandEstimator):
 
     def _step(self, previous, current, object_prev, pg: float, rg: float) -> np.ndarray:
         nxt = self.base.predict_batch(previous, current, object_prev)
+        return self._step_pull(nxt, HandReading.coerce(current), pg, rg)
+
+    def reset(self, object_pose: np.ndarray, hand: Any) -> None:
+        """Start tracking (see :meth:`InHandEstimator.reset`); the base tracks along."""
+        super().reset(object_pose, hand)
+        self.base.reset(object_pose, hand)
+
+    def predict(self, hand: Any) -> np.ndarray:
+        """The next pose ``(7,)`` (or ``(B, 7)``): the base's open-loop step, pulled towards the
+        per-frame estimate, and the pulled pose handed back to the base (:meth:`correct`). One
+        hand (``(7,)`` at :meth:`reset`) runs on MuJoCo's pose functions, as a controller's
+        batch-1 loop would; the same values as :meth:`predict_batch` up to rounding."""
+        state = getattr(self, "_track_state", None)
+        if state is None:
+            raise InvalidArgumentError("call reset(object_pose, hand) before predict()")
+        single = state[2]
+        reading = HandReading.coerce(hand)
+        reading.check(self.requires, () if single else (len(state[0]),))
+        nxt = self.base.predict(reading)
+        pg, rg = self.position_gain, self.rotation_gain
+        if single:
+            out = nxt if pg == 0 and rg == 0 else self._pull_one(nxt, reading, pg, rg)
+        else:
+            with np.errstate(invalid="ignore"):
+                out = self._step_pull(nxt, reading, pg, rg)
+        self.base.correct(out)
+        self._track_state = (out[None] if single else out, state[1], single)
+        return out
+
+    def _step_pull(self, nxt, reading: HandReading, pg: float, rg: float) -> np.ndarray:
         if pg == 0 and rg == 0:
             return nxt
-        return self._pull(nxt, *self._frame_at(HandReading.coerce(current)), pg, rg)
+        return self._pull(nxt, *self._frame_at(reading), pg, rg)
+
+    def _pull_one(self, nxt: np.ndarray, reading: HandReading, pg: float, rg: float):
+        """:meth:`_pull` of one world pose ``(7,)`` at one unbatched reading."""
+        frame = self.frame
+        x = np.concatenate([reading.joints, reading.velocities, reading.targets])
+        if not np.isfinite(x).all():
+            if not np.isfinite(x[:24]).all():
+                return np.full(7, np.nan)
+            x = np.nan_to_num(x)  # as _frame_at: zeros for NaN velocities and targets
+        if not np.isfinite(nxt).all():
+            return np.full(7, np.nan)
+        position, rotation, weights = frame._estimate_one(x)
+        if not self.weighted:
+            weights = (1.0, 1.0)
+        p_share, r_share = min(1.0, weights[0] * pg), min(1.0, weights[1] * rg)
+        palm = self._kinematics.pose(x[:24])
+        inv_p, inv_q, state = np.empty(3), np.empty(4), np.empty(7)
+        mujoco.mju_negPose(inv_p, inv_q, palm[4:], palm[:4])
+        mujoco.mju_mulPose(state[4:], state[:4], inv_p, inv_q, nxt[4:], nxt[:4])
+        q, turn, q_new = state[:4], np.array([1.0, 0.0, 0.0, 0.0]), np.empty(4)
+        if frame.symmetry_axis is not None:  # turn the axis towards the estimate's, keep spin
+            a = np.empty(3)
+            mujoco.mju_rotVecQuat(a, self._axis, q)
+            b = rotation if rotation @ a >= 0 else -rotation  # head or tail: the nearer
+            c = np.empty(3)
+            mujoco.mju_cross(c, a, b)
+            sin = math.sqrt(c @ c)
+            if sin > 1e-12:
+                mujoco.mju_axisAngle2Quat(turn, c / sin, math.atan2(sin, a @ b) * r_share)
+        else:
+            if frame.symmetries is not None:
+                rotation = self._nearest_equivalent_one(q, rotation)
+            conj, d, vel = np.empty(4), np.empty(4), np.empty(3)
+            mujoco.mju_negQuat(conj, q)
+            mujoco.mju_mulQuat(d, rotation, conj)  # world-side turn q -> rotation
+            if d[0] < 0:
+                d *= -1
+            mujoco.mju_quat2Vel(vel, d, 1.0)  # axis * angle
+            angle = math.sqrt(vel @ vel)
+            if angle > 1e-12:
+                mujoco.mju_axisAngle2Quat(turn, vel / angle, angle * r_share)
+        mujoco.mju_mulQuat(q_new, turn, q)
+        mujoco.mju_normalize4(q_new)
+        x_new = (1.0 - p_share) * state[4:] + p_share * position
+        out = np.empty(7)
+        mujoco.mju_mulPose(out[4:], out[:4], palm[4:], palm[:4], x_new, q_new)
+        return out
+
+    def _nearest_equivalent_one(self, reference: np.ndarray, rotation: np.ndarray):
+        """:func:`nearest_equivalent` of one quaternion ``(4,)``: ``rotation g`` for the group's
+        ``g`` as one product with ``rotation``'s left-multiplication matrix."""
+        w, x, y, z = rotation
+        left = np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
+        candidates = self.frame.symmetries @ left.T  # (G, 4)
+        return candidates[np.argmax(np.abs(candidates @ reference))]
 
     def predict_batch(self, previous, current, object_prev: np.ndarray) -> np.ndarray:
         self._require_fitted()

@@ -737,12 +737,22 @@ class MLPPredictor(InHandEstimator):
         if single:
             joints = reading.joints[0].astype(np.float64)
             s = {"joints": joints, "buf": np.empty(self.encoding.feature_dim)}
-            s["state"] = pose[0].copy()
+            s["state"], s["palm"] = pose[0].copy(), None
             if self.encoding.inputs == "palm":
-                s["state"] = _relative_single(self.kinematics.pose(joints), pose[0])
+                s["palm"] = self.kinematics.pose(joints)
+                s["state"] = _relative_single(s["palm"], pose[0])
             if "velocities" in self.encoding.extras:
                 s["velocities"] = reading.velocities[0].astype(np.float64)
             self._single = s
+
+    def correct(self, object_pose: np.ndarray) -> None:
+        """Replace the current estimate (see :meth:`InHandEstimator.correct`), on the batch-1
+        path too."""
+        super().correct(object_pose)
+        s = self._single
+        if s is not None:  # the batch-1 path's state: the pose in the last palm frame
+            pose = self._track_state[0][0]
+            s["state"] = pose.copy() if s["palm"] is None else _relative_single(s["palm"], pose)
 
     def predict(self, hand: Any) -> np.ndarray:
         """The next pose ``(7,)`` (or ``(B, 7)``); open loop (the estimate is fed back)."""
@@ -803,6 +813,7 @@ class MLPPredictor(InHandEstimator):
         if enc.inputs == "world":
             return nxt.copy()
         palm, world = self.kinematics.pose(j), np.empty(7)
+        s["palm"] = palm
         mujoco.mju_mulPose(world[4:], world[:4], palm[4:], palm[:4], nxt[4:], nxt[:4])
         return world
 

@@ -196,6 +196,23 @@ class InHandEstimator(abc.ABC):
         self._track_state = (nxt, reading, single)
         return nxt[0] if single else nxt
 
+    def correct(self, object_pose: np.ndarray) -> None:
+        """Replace the current open-loop estimate (the previous pose of the next
+        :meth:`predict`) by ``object_pose``, ``(7,)`` or ``(B, 7)`` as at :meth:`reset`: an
+        observer's correction (:class:`predictors.fused_estimator.FusedEstimator` pulls it
+        towards a per-frame estimate each step). NaN rows are kept (a diverged estimate)."""
+        state = getattr(self, "_track_state", None)
+        if state is None:
+            raise InvalidArgumentError("call reset(object_pose, hand) before correct()")
+        pose, reading, single = state
+        new = np.array(object_pose, dtype=float)
+        if new.shape != ((7,) if single else pose.shape):
+            raise InvalidArgumentError(
+                f"object_pose has shape {new.shape}; pass {(7,) if single else pose.shape} "
+                "[qw qx qy qz x y z], the shape the estimate was reset with"
+            )
+        self._track_state = (new.reshape(pose.shape), reading, single)
+
     def track(self, object_start: np.ndarray, hands: HandReading) -> np.ndarray:
         """Open-loop poses ``(T+1, 7)`` (or ``(B, T+1, 7)``) from the start pose ``(7,)`` (or
         ``(B, 7)``) and readings with a time axis, ``(T+1, 24)`` (or ``(B, T+1, 24)``).

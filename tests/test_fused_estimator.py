@@ -268,6 +268,37 @@ def test_files_round_trip_and_the_interface_holds(dataset, tmp_path):
     assert position.shape == (5, 3) and np.allclose(np.linalg.norm(quat, axis=1), 1.0)
 
 
+@pytest.mark.parametrize("group", [None, "O"])
+def test_one_hand_on_the_batch_1_path_gets_the_batched_poses(group, dataset, cube_dataset):
+    """A controller's loop (one hand, MuJoCo's pose functions) and the benchmark's batched
+    evaluation give the same track, a lost reading included, for an MLP base and a weighted
+    regressor with a symmetry axis (egg) or group (block)."""
+    from predictors.mlp import MLPPredictor
+
+    data = dataset if group is None else cube_dataset
+    rows = np.flatnonzero(data.episode_ids < 30)
+    base = MLPPredictor(inputs="palm", update="rotvec", extras=("velocities", "targets"),
+                        hidden=(32,), iterations=200, device="cpu").fit(data, rows)  # fmt: skip
+    frame = FrameRegressor(AXIS if group is None else None, group, hidden=(32, 32),
+                           iterations=300, uncertainty=True)  # fmt: skip
+    fused = FusedEstimator(base, frame, position_gain=0.2, rotation_gain=0.1).fit(data, rows)
+    episodes = held_out_episodes(data, np.flatnonzero(data.episode_ids >= 56), 30)
+    hands = episodes.hands.take((slice(None), slice(0, 31)))
+    hands.joints[1, 20] = np.nan  # a lost reading: that track is NaN from there on
+    batched = fused.track(episodes.poses[:, 0], hands)
+    for i in range(len(batched)):
+        one = fused.track(episodes.poses[i, 0], hands.take(i))
+        np.testing.assert_array_equal(np.isnan(one), np.isnan(batched[i]))
+        np.testing.assert_allclose(one, batched[i], atol=1e-6)  # float32 networks' rounding
+    assert np.isnan(batched[1, 20:]).all() and np.isfinite(np.delete(batched, 1, 0)).all()
+    # and the batched track is the teacher-forced step fed its own estimate
+    pose = episodes.poses[:, 0]
+    for t in range(1, 31):
+        pose = fused.predict_batch(hands.take((slice(None), t - 1)), hands.take((slice(None), t)),
+                                   pose)  # fmt: skip
+    np.testing.assert_allclose(pose, batched[:, 30], atol=1e-12)
+
+
 def test_bad_input_says_what_to_do(dataset):
     with pytest.raises(NotFittedError, match="fit"):
         FrameRegressor().palm_estimate(HandReading(np.zeros((1, 24)), np.zeros((1, 24)),

@@ -54,6 +54,17 @@ def test_only_the_wrist_moves_the_palm(model):
     np.testing.assert_allclose(kin.poses(joints)[0], kin.poses(joints)[1], atol=1e-15)
 
 
+def test_the_cached_pose_is_the_pose_of_the_joints_asked_for():
+    kin = shadow_palm()
+    joints = np.full(24, 0.3)
+    first = kin.pose(joints)
+    first[:] = 0.0  # a caller writing into its result does not write into the cache
+    np.testing.assert_allclose(kin.pose(joints), kin.poses(joints), atol=1e-12)
+    joints[0] = -0.4  # the same array changed in place: a new pose
+    np.testing.assert_allclose(kin.pose(joints), kin.poses(joints), atol=1e-12)
+    assert not np.allclose(kin.pose(joints), kin.pose(np.full(24, 0.3)))
+
+
 def test_unknown_body_is_an_error(model):
     with pytest.raises(InvalidArgumentError, match="no body"):
         PalmKinematics.from_model(model, "robot0:elbow")

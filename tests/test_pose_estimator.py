@@ -64,9 +64,32 @@ def test_every_estimator_fits_tracks_saves_and_loads_alike(name, data, tmp_path)
     loaded = load_estimator(path)
     assert type(loaded) is type(estimator)
     np.testing.assert_allclose(loaded.track(start, hands), track, atol=1e-12)
-    # many hands at once: the same as one at a time
+    # many hands at once: the same as one at a time, up to the float32 networks' rounding
     many = loaded.track(np.stack([start] * 2), HandReading(*(np.stack([a] * 2) for a in hands)))
-    np.testing.assert_allclose(many[1], track, atol=1e-9)
+    np.testing.assert_allclose(many[1], track, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", list(ESTIMATORS))
+def test_a_correction_is_where_the_next_open_loop_step_starts(name, data):
+    """``correct`` (an observer's fix of the estimate, as the fused estimator's) replaces the
+    previous pose of the next step, on the batch-1 path as on the batched one."""
+    estimator = ESTIMATORS[name]().fit(data)
+    rows = np.flatnonzero(data["episode"] == 1)[:3]
+    hands = [HandReading(data["joints"][r], data["velocities"][r], data["targets"][r])
+             for r in rows]  # fmt: skip
+    fixed = data["object"][rows[2]]  # a pose other than the track's own
+    for single in (True, False):
+        wrap = (lambda a: a) if single else (lambda a: None if a is None else a[None])
+        estimator.reset(wrap(data["object_prev"][rows[0]]), HandReading(*map(wrap, hands[0])))
+        estimator.predict(HandReading(*map(wrap, hands[1])))
+        estimator.correct(wrap(fixed))
+        step = estimator.predict(HandReading(*map(wrap, hands[2])))
+        expected = estimator.predict_batch(HandReading(*(a[None] for a in hands[1])),
+                                           HandReading(*(a[None] for a in hands[2])),
+                                           fixed[None])[0]  # fmt: skip
+        np.testing.assert_allclose(step if single else step[0], expected, atol=1e-9)
+    with pytest.raises(InvalidArgumentError, match=r"shape \(7,\); pass \(1, 7\)"):
+        estimator.correct(fixed)  # reset with (1, 7) poses: corrections are (1, 7) too
 
 
 def test_hand_readings_say_what_is_missing():
@@ -88,6 +111,8 @@ def test_tracking_needs_a_reset_and_a_fitted_model(data, tmp_path):
     constant = ConstantPose()
     with pytest.raises(InvalidArgumentError, match="reset"):
         RigidGrasp().predict(np.zeros(24))
+    with pytest.raises(InvalidArgumentError, match="reset"):
+        constant.correct(np.eye(1, 7)[0])
     with pytest.raises(InvalidArgumentError, match="object_pose"):
         constant.reset(np.zeros(6), np.zeros(24))
     with pytest.raises(CheckpointError, match="not found"):
