@@ -62,7 +62,8 @@ class FusedEstimator(InHandEstimator):
         frame: the per-frame regressor (fitted or not: :meth:`fit` fits it).
         position_gain, rotation_gain: shares in [0, 1] per step, or None to choose them in
             :meth:`fit` from :data:`GAINS`.
-        tune_fraction: share of the fit rows' episodes held out to choose the gains.
+        tune_fraction: share of the fit rows' episodes held out to choose the gains when
+            :meth:`fit` is given no ``tune_rows``.
         horizon: the open-loop step whose median error the gains minimise (position / 10 mm +
             symmetry-aware rotation / 5.7 deg, the in-hand benchmark's goals as units).
         weighted: scale each step's shares by the regressor's predicted precision (see the
@@ -115,6 +116,7 @@ class FusedEstimator(InHandEstimator):
         )
         self._kinematics = kin if same else frame.kinematics
         self.tuning: list[dict[str, float]] = []
+        self.tuned_on: str | None = None  # "tune_rows" or "carved" (see fit), once chosen
 
     @property
     def is_fitted(self) -> bool:
@@ -127,14 +129,23 @@ class FusedEstimator(InHandEstimator):
 
     # -- fitting ------------------------------------------------------------------------------
 
-    def fit(self, data: Any, rows: np.ndarray | None = None) -> FusedEstimator:
-        """Fit the per-frame regressor on ``rows`` of ``data`` (a PairDataset or its path) less
-        ``tune_fraction`` of their episodes, and choose the unset gains on those episodes.
+    def fit(
+        self, data: Any, rows: np.ndarray | None = None, tune_rows: np.ndarray | None = None
+    ) -> FusedEstimator:
+        """Fit the per-frame regressor on ``rows`` of ``data`` (a PairDataset or its path) and
+        choose the unset gains on episodes neither estimator trained on.
 
-        The base must be fitted already (on the same rows, or fewer: episodes it trained on
-        flatter it during the choice, which then leans towards it). A regressor fitted already
-        is kept; it should not have seen the tuning episodes (``tune_fraction`` of the rows'
-        episodes, drawn with ``seed``)."""
+        Args:
+            rows: the training rows (all if None); the base must be fitted already, on these
+                rows or fewer.
+            tune_rows: rows of held-out episodes to choose the gains on (up to 500 of them;
+                e.g. validation episodes kept out of the test set), which the base has not
+                seen either; the regressor then fits on all ``rows``. None: ``tune_fraction``
+                of the rows' episodes (drawn with ``seed``) are kept out of the regressor's fit
+                instead, and if the base trained on them they flatter it during the choice,
+                which then leans towards no correction.
+
+        A regressor fitted already is kept; it should not have seen the tuning episodes."""
         from predictors.hand_evaluation import held_out_episodes
 
         if not self.base.is_fitted:
@@ -143,23 +154,38 @@ class FusedEstimator(InHandEstimator):
             )
         if isinstance(data, (str, os.PathLike)):
             with PairDataset.open(data) as ds:
-                return self.fit(ds, rows)
+                return self.fit(ds, rows, tune_rows)
         if not isinstance(data, PairDataset):
             raise InvalidArgumentError(
                 f"data is a {type(data).__name__}; pass a PairDataset (episodes are needed)"
             )
         rows = np.arange(len(data)) if rows is None else np.sort(np.asarray(rows, np.int64))
         ids = data.episode_ids[rows]
-        episodes = np.unique(ids)
-        n_tune = max(1, int(round(self.tune_fraction * len(episodes))))
-        if len(episodes) < 2:
-            raise InvalidArgumentError("fit rows hold fewer than 2 episodes; pass more rows")
-        tune_eps = np.random.default_rng(self.seed).choice(episodes, n_tune, replace=False)
-        is_tune = np.isin(ids, tune_eps)
+        carved = tune_rows is None
+        if not carved:
+            tune_rows = np.sort(np.asarray(tune_rows, np.int64))
+            if len(tune_rows) == 0:
+                raise InvalidArgumentError("tune_rows is empty; pass held-out rows or None")
+            shared = np.intersect1d(np.unique(ids), data.episode_ids[tune_rows])
+            if len(shared):
+                raise InvalidArgumentError(
+                    f"tune_rows share {len(shared)} episodes with rows (e.g. {shared[0]}); pass "
+                    "rows of episodes kept out of training (or None to carve them out of rows)"
+                )
+            fit_rows = rows
+        else:
+            episodes = np.unique(ids)
+            if len(episodes) < 2:
+                raise InvalidArgumentError("fit rows hold fewer than 2 episodes; pass more rows")
+            n_tune = max(1, int(round(self.tune_fraction * len(episodes))))
+            tune_eps = np.random.default_rng(self.seed).choice(episodes, n_tune, replace=False)
+            is_tune = np.isin(ids, tune_eps)
+            fit_rows, tune_rows = rows[~is_tune], rows[is_tune]
         if not self.frame.is_fitted:
-            self.frame.fit(data, rows[~is_tune])
+            self.frame.fit(data, fit_rows)
         if self.position_gain is None or self.rotation_gain is None:
-            self.choose_gains(held_out_episodes(data, rows[is_tune], self.horizon, limit=500))
+            self.choose_gains(held_out_episodes(data, tune_rows, self.horizon, limit=500))
+            self.tuned_on = "carved" if carved else "tune_rows"
         return self
 
     def choose_gains(self, episodes) -> tuple[float, float]:
@@ -366,7 +392,7 @@ class FusedEstimator(InHandEstimator):
             "position_gain": self.position_gain, "rotation_gain": self.rotation_gain,
             "tune_fraction": self.tune_fraction, "horizon": self.horizon, "seed": self.seed,
             "frame": self.frame.config(), "base_suffix": suffix, "tuning": self.tuning,
-            "weighted": self.weighted,
+            "weighted": self.weighted, "tuned_on": self.tuned_on,
         }  # fmt: skip
         arrays = {f"frame_{k}": v for k, v in self.frame.arrays().items()}
         arrays["base_bytes"] = base_bytes
@@ -387,4 +413,5 @@ class FusedEstimator(InHandEstimator):
                   config["tune_fraction"], config["horizon"], config["seed"],
                   config.get("weighted", False))  # fmt: skip
         out.tuning = list(config.get("tuning", []))
+        out.tuned_on = config.get("tuned_on", "carved" if out.tuning else None)
         return out

@@ -22,10 +22,13 @@ report's model is evaluated too, as in its Figs. 9-15):
   (:class:`predictors.frame_regressor.FrameRegressor`; no previous pose, so no drift), and
   ``mlp_fused``: ``mlp_palm_unroll_vt`` pulled towards it each step
   (:class:`predictors.fused_estimator.FusedEstimator`), fitted in the same job as the full
-  ``mlp_palm_unroll_vt`` (every object): the regressor on the training rows less a tenth of
-  their episodes, the gains on that tenth; the regressor predicts its precision per reading and
-  the fusion weighs each step by it (``uncertainty=True``, ``weighted``), the block's loss and
-  estimate are blind to the cube's 24 self-rotations (``symmetry_group="O"``).
+  ``mlp_palm_unroll_vt`` (every object): the regressor on the training rows, the gains on the
+  held-out episodes that are not test episodes (up to 500; neither estimator trained on them),
+  or, where every held-out episode is a test one (``--quick``), on a tenth of the training
+  episodes kept out of the regressor's fit (which the MLP has seen); the regressor predicts its
+  precision per reading and the fusion weighs each step by it (``uncertainty=True``,
+  ``weighted``), the block's loss and estimate are blind to the cube's 24 self-rotations
+  (``symmetry_group="O"``).
 
 Every condition trains for the same number of iterations (50k by default, half the report's
 100k, to keep the run practical on two cores) on the same number of (pair, step) evaluations
@@ -143,7 +146,8 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
                                  iterations=settings.iterations, evaluate=evaluate,
                                  train_pairs=None, seed=seed, episodes=settings.episodes,
                                  fused=fused, symmetry_group=group,
-                                 frame_uncertainty=bool(fused)))  # fmt: skip
+                                 frame_uncertainty=bool(fused),
+                                 fused_tuning="validation" if fused else None))  # fmt: skip
         if obj == "egg":
             for pairs in settings.sizes:
                 label = f"{BEST}_{size_label(pairs)}"
@@ -194,17 +198,34 @@ def _fit_fused(job: dict, train: np.ndarray) -> None:
 
     files = model_files(job)
     group, uncertainty = job.get("symmetry_group"), job.get("frame_uncertainty", False)
+    tune = _tuning_rows(job) if job.get("fused_tuning") == "validation" else None
+    tuned_on = "carved" if tune is None else "tune_rows"
     if all(files[name].is_file() for name in FUSED):
         cached = FrameRegressor.load(files["frame_regressor"])
-        if (cached.symmetry_group, cached.uncertainty) == (group, uncertainty):
+        fused = FusedEstimator.load(files["mlp_fused"])
+        if (cached.symmetry_group, cached.uncertainty, fused.tuned_on) == (group, uncertainty,
+                                                                           tuned_on):  # fmt: skip
             return
     base = load_estimator(_checkpoint(job, job["iterations"]))
     frame = FrameRegressor(HAND_OBJECTS[job["object"]].symmetry_axis, group,
                            iterations=job["fused"], seed=job["seed"], threads=1,
                            uncertainty=uncertainty)  # fmt: skip
-    fused = FusedEstimator(base, frame, seed=job["seed"]).fit(job["data"], train)
+    fused = FusedEstimator(base, frame, seed=job["seed"]).fit(job["data"], train, tune)
     frame.save(files["frame_regressor"])
     fused.save(files["mlp_fused"])
+
+
+def _tuning_rows(job: dict, least: int = 20) -> np.ndarray | None:
+    """Rows of the held-out episodes that are not test episodes (the test episodes are the
+    first ``job["episodes"]`` of them, as :func:`_evaluate_context` takes them), or None if
+    fewer than ``least`` such episodes exist."""
+    from kopt_gym.hand_pairs import PairDataset
+
+    with PairDataset.open(job["data"]) as ds:
+        _, val = ds.split_by_episode(0.1, job["seed"])
+        ids = ds.episode_ids[val]
+    spare = np.unique(ids)[job["episodes"] :]
+    return val[np.isin(ids, spare)] if len(spare) >= least else None
 
 
 def _evaluate_context(job: dict):
@@ -281,6 +302,7 @@ def run_job(job: dict) -> dict[str, Any]:
         result["train_seconds"] = float(getattr(estimator, "train_seconds", 0.0))
         if isinstance(getattr(estimator, "tuning", None), list):  # the fused gains' grid
             result["gains"] = [estimator.position_gain, estimator.rotation_gain]
+            result["tuned_on"] = estimator.tuned_on
         models[name] = result
     out = {"job": to_jsonable(job), "models": models, "fit_seconds": fitted - start,
            "eval_seconds": time.perf_counter() - fitted, "episodes": len(episodes),

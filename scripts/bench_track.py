@@ -316,8 +316,10 @@ def main(argv: list[str] | None = None) -> dict:
         unit = "deg" if k.endswith("deg)") else "mm"
         print(f"- {k}: median difference {v['median_diff']:+.2f} {unit}, p = {v['p']:.2g}")
     gains = {obj: results[obj]["mlp_fused"].get("gains") for obj in args.objects}
-    print("fused gains (position, rotation per step, chosen on held-out training episodes): "
-          + ", ".join(f"{obj} {g}" for obj, g in gains.items()))  # fmt: skip
+    where = {"tune_rows": "held-out non-test episodes", "carved": "a tenth of training episodes"}
+    print("fused gains (position, rotation per step; chosen on): " + ", ".join(
+        f"{obj} {g} ({where.get(results[obj]['mlp_fused'].get('tuned_on'), '?')})"
+        for obj, g in gains.items()))  # fmt: skip
 
     # goals
     goals = []

@@ -253,6 +253,13 @@ def test_files_round_trip_and_the_interface_holds(dataset, tmp_path):
     assert (loaded.position_gain, loaded.rotation_gain) == (0.1, 0.2)
     again = loaded.track(episodes.poses[:, 0], episodes.hands.take((slice(None), slice(0, 21))))
     np.testing.assert_allclose(again, track, atol=1e-12)
+    assert fused.tuned_on is None  # the gains were given
+    # gains chosen on held-out rows: the regressor fits on every training row
+    held = np.flatnonzero(dataset.episode_ids >= 50)
+    tuned = FusedEstimator(ConstantPose(), FrameRegressor(AXIS, hidden=(16,), iterations=50),
+                           horizon=20).fit(dataset, rows, tune_rows=held)  # fmt: skip
+    assert tuned.tuned_on == "tune_rows" and len(tuned.tuning) >= 2
+    assert load_estimator(tuned.save(tmp_path / "tuned.npz")).tuned_on == "tune_rows"
     frame = load_estimator(fused.frame.save(tmp_path / "frame.npz"))
     one = frame.track(episodes.poses[0, 0], episodes.hands.take((0, slice(0, 21))))
     np.testing.assert_allclose(
@@ -326,6 +333,23 @@ def test_bad_input_says_what_to_do(dataset):
         FusedEstimator(LinearRegression(), FrameRegressor()).fit(dataset)
     with pytest.raises(InvalidArgumentError, match="PairDataset"):
         FusedEstimator(ConstantPose(), FrameRegressor()).fit({"joints": np.zeros((3, 24))})
+    with pytest.raises(InvalidArgumentError, match="tune_rows share 1 episodes"):
+        FusedEstimator(ConstantPose(), FrameRegressor()).fit(
+            dataset, np.flatnonzero(dataset.episode_ids < 10),
+            tune_rows=np.flatnonzero(dataset.episode_ids == 9))  # fmt: skip
+
+
+def test_the_benchmark_tunes_on_held_out_episodes_it_does_not_test_on(dataset):
+    from predictors.hand_benchmark import _evaluate_context, _tuning_rows
+
+    job = {"data": str(dataset.path), "seed": 0, "episodes": 3, "object": "egg"}
+    train, test, _ = _evaluate_context(job)
+    tune = _tuning_rows(job, least=2)  # 60 episodes: 6 held out, the first 3 are tested
+    held = np.unique(np.delete(dataset.episode_ids, train))
+    assert len(held) == 6 and len(test) == 3  # held_out_episodes tests the first 3 of them
+    np.testing.assert_array_equal(np.unique(dataset.episode_ids[tune]), held[3:])
+    np.testing.assert_array_equal(tune, np.flatnonzero(np.isin(dataset.episode_ids, held[3:])))
+    assert _tuning_rows(job) is None  # fewer than 20 spare episodes: the carve-out instead
     with pytest.raises(InvalidArgumentError, match="lack"):
         FrameRegressor().fit({"joints": np.zeros((3, 24))})
     with pytest.raises(InvalidArgumentError, match="reads velocities"):
