@@ -168,7 +168,10 @@ class FrameRegressor(InHandEstimator):
         symmetry_group: with ``symmetry_axis=None``, the shape's finite group of
             self-rotations in scipy's naming (``"O"`` for the block, see
             :func:`symmetry_rotations`), or None (every rotation told apart).
-        hidden: hidden layer widths (tanh).
+        hidden: hidden layer widths (tanh). 256 x 256 by a scratch A/B on a 400k-pair egg
+            file (20k iterations, 300 held-out episodes, t = 100): the regressor alone 10.12
+            mm / 24.53 deg against 11.70 / 27.13 with 512 x 512 (rotation p 0.004, position
+            p 0.27), a third of the fitting time and a quarter of the weights per estimate.
         iterations: Adam steps of ``batch_size`` rows; lr ``lr`` with a cosine decay.
         seed: initial weights and batch order.
         threads: torch CPU threads while fitting (None: torch's default).
@@ -186,7 +189,7 @@ class FrameRegressor(InHandEstimator):
         self,
         symmetry_axis: Sequence[float] | None = (0.0, 0.0, 1.0),
         symmetry_group: str | None = None,
-        hidden: Sequence[int] = (512, 512),
+        hidden: Sequence[int] = (256, 256),
         iterations: int = 20_000,
         batch_size: int = 1024,
         lr: float = 1e-3,

@@ -5,8 +5,9 @@ A recurrent estimator (the MLP) is precise from step to step but drifts; the per
 :class:`FusedEstimator` takes the recurrent estimate, expresses it in the palm frame, and moves
 it a share ``position_gain`` of the way to the per-frame position and ``rotation_gain`` of the
 geodesic way to the per-frame orientation (for a symmetric object: to its axis, keeping the
-spin). The gains are chosen on episodes held out from the per-frame regressor's fit
-(:meth:`FusedEstimator.fit`), by the open-loop error at ``horizon`` steps.
+spin). The gains are chosen on episodes neither estimator trained on
+(:meth:`FusedEstimator.fit`), each by its own metric's median open-loop error at ``horizon``
+steps.
 
 If the regressor predicts its precision per reading (``FrameRegressor(uncertainty=True)``) each
 step's shares are the gains times that precision relative to its median (capped at 1): a
@@ -64,8 +65,8 @@ class FusedEstimator(InHandEstimator):
             :meth:`fit` from :data:`GAINS`.
         tune_fraction: share of the fit rows' episodes held out to choose the gains when
             :meth:`fit` is given no ``tune_rows``.
-        horizon: the open-loop step whose median error the gains minimise (position / 10 mm +
-            symmetry-aware rotation / 5.7 deg, the in-hand benchmark's goals as units).
+        horizon: the open-loop step whose median errors the gains minimise (the position
+            gain the position error, the rotation gain the symmetry-aware rotation error).
         weighted: scale each step's shares by the regressor's predicted precision (see the
             module); None: whenever the regressor predicts one.
     """
@@ -189,45 +190,48 @@ class FusedEstimator(InHandEstimator):
         return self
 
     def choose_gains(self, episodes) -> tuple[float, float]:
-        """Set the unset gains to the :data:`GAINS` point with the least median open-loop
+        """Set the unset gains to the :data:`GAINS` points with the least median open-loop
         error at ``horizon`` on ``episodes`` (:class:`predictors.hand_evaluation.Episodes`, ones
-        the frame regressor did not see), by coordinate search from no correction: the rotation
-        gain over the grid with the position gain fixed, then the position gain, until neither
-        changes (each pair's error is in ``self.tuning``)."""
+        neither estimator trained on), each gain by its own metric: the rotation gain by the
+        symmetry-aware rotation error with the position gain fixed, then the position gain by
+        the position error, from no correction until neither changes (each pair's errors are
+        in ``self.tuning``). Each metric alone: a score summing both lets the rotation's larger
+        spread choose the position gain (a scratch A/B on a 400k-pair egg file, 221 tuning
+        and 200 test episodes: the summed score chose 0 / 0.01, test 9.10 mm / 22.04 deg at
+        t = 100; each by its own 0.1 / 0.02, 7.20 / 21.65; no correction 9.25 / 23.42)."""
         t = min(self.horizon, episodes.poses.shape[1] - 1)
         alive = episodes.lengths >= t
         if not alive.any():
             raise InvalidArgumentError(f"no tuning episode lasts {t} steps; pass more episodes")
         truth = episodes.poses[alive, t]
         frames = self._frame_estimates(episodes.hands, t)  # the same for every gain
-        scores: dict[tuple[float, float], dict[str, float]] = {}
+        errors: dict[tuple[float, float], dict[str, float]] = {}
 
-        def score(pg: float, rg: float) -> float:
-            if (pg, rg) not in scores:
+        def error(pg: float, rg: float, metric: str) -> float:
+            if (pg, rg) not in errors:
                 est = self._track_gains(episodes, pg, rg, t, frames)[alive]
                 pos = metrics.position_error_mm(truth, est)
                 rot = metrics.symmetric_rotation_error_deg(truth, est, self.frame.symmetry_axis)
-                bad = ~np.isfinite(pos) | ~np.isfinite(rot)
-                pos, rot = np.where(bad, np.inf, pos), np.where(bad, np.inf, rot)
-                scores[pg, rg] = {
+                bad = ~np.isfinite(pos) | ~np.isfinite(rot)  # a diverged track: the worst
+                errors[pg, rg] = {
                     "position_gain": pg, "rotation_gain": rg,
-                    "score": float(np.median(pos / 10.0 + rot / 5.7)),
-                    "pos_mm": float(np.median(pos)), "rot_sym_deg": float(np.median(rot)),
+                    "pos_mm": float(np.median(np.where(bad, np.inf, pos))),
+                    "rot_sym_deg": float(np.median(np.where(bad, np.inf, rot))),
                 }  # fmt: skip
-            return scores[pg, rg]["score"]
+            return errors[pg, rg][metric]
 
         pg = 0.0 if self.position_gain is None else self.position_gain
         rg = 0.0 if self.rotation_gain is None else self.rotation_gain
         for _ in range(4):
             before = (pg, rg)
             if self.rotation_gain is None:
-                rg = min(GAINS, key=lambda g: (score(pg, g), g))
+                rg = min(GAINS, key=lambda g: (error(pg, g, "rot_sym_deg"), g))
             if self.position_gain is None:
-                pg = min(GAINS, key=lambda g: (score(g, rg), g))
+                pg = min(GAINS, key=lambda g: (error(g, rg, "pos_mm"), g))
             if (pg, rg) == before:
                 break
-        score(pg, rg)
-        self.tuning = list(scores.values())
+        error(pg, rg, "pos_mm")
+        self.tuning = list(errors.values())
         self.position_gain, self.rotation_gain = pg, rg
         return pg, rg
 

@@ -220,11 +220,13 @@ def test_a_pose_the_reading_determines_is_learned_and_corrects_a_drifting_estima
     frame = FrameRegressor(AXIS, hidden=(64, 64), iterations=1500, batch_size=256)
     fused = FusedEstimator(ConstantPose(), frame, horizon=39).fit(dataset, rows)
     assert frame.is_fitted and fused.is_fitted and len(fused.tuning) >= 2 * len(GAINS) - 1
-    chosen = min(fused.tuning, key=lambda r: r["score"])
-    assert (chosen["position_gain"], chosen["rotation_gain"]) == (
-        fused.position_gain,
-        fused.rotation_gain,
-    )
+    # a fixed point of the search: each gain the best on its own metric with the other fixed
+    pg, rg = fused.position_gain, fused.rotation_gain
+    same_pg = [r for r in fused.tuning if r["position_gain"] == pg]
+    same_rg = [r for r in fused.tuning if r["rotation_gain"] == rg]
+    assert min(same_pg, key=lambda r: (r["rot_sym_deg"], r["rotation_gain"]))["rotation_gain"] == rg
+    assert min(same_rg, key=lambda r: (r["pos_mm"], r["position_gain"]))["position_gain"] == pg
+    assert len(same_pg) == len(GAINS) and len(same_rg) == len(GAINS)
     assert fused.position_gain > 0 and fused.rotation_gain > 0
     const_pos, const_rot = _errors(test, track_episodes(ConstantPose(), test)[0], 39)
     frame_pos, frame_rot = _errors(test, track_episodes(frame, test)[0], 39)
