@@ -135,7 +135,7 @@ class PalmKinematics:
         functions: the same value as :meth:`poses` at a fraction of numpy's per-call cost (the
         last joints' pose is kept, so asking again for the same joints costs a copy)."""
         joints = np.asarray(joints)
-        key = joints.tobytes()
+        key = joints.dtype.str.encode() + joints.tobytes()
         if self._last is not None and self._last[0] == key:
             return self._last[1].copy()
         out = np.empty(7)
