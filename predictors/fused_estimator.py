@@ -41,9 +41,10 @@ from predictors.checkpoint import load_checkpoint, save_checkpoint
 from predictors.frame_regressor import FrameRegressor, pull_towards
 from predictors.pose_estimator import HandReading, InHandEstimator, load_estimator
 
-__all__ = ["FusedEstimator", "GAINS"]
+__all__ = ["FusedEstimator", "GAINS", "SELECTION"]
 
 GAINS = (0.0, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0)  # grid of each gain (1: the frame alone)
+SELECTION = "per_metric"  # how choose_gains scores (files before Dec 21: "summed")
 _VERSION = 1
 
 
@@ -118,6 +119,7 @@ class FusedEstimator(InHandEstimator):
         self._kinematics = kin if same else frame.kinematics
         self.tuning: list[dict[str, float]] = []
         self.tuned_on: str | None = None  # "tune_rows" or "carved" (see fit), once chosen
+        self.selection: str | None = None  # SELECTION once chosen here
 
     @property
     def is_fitted(self) -> bool:
@@ -232,7 +234,7 @@ class FusedEstimator(InHandEstimator):
                 break
         error(pg, rg, "pos_mm")
         self.tuning = list(errors.values())
-        self.position_gain, self.rotation_gain = pg, rg
+        self.position_gain, self.rotation_gain, self.selection = pg, rg, SELECTION
         return pg, rg
 
     def _frame_estimates(self, hands: HandReading, steps: int):
@@ -396,7 +398,7 @@ class FusedEstimator(InHandEstimator):
             "position_gain": self.position_gain, "rotation_gain": self.rotation_gain,
             "tune_fraction": self.tune_fraction, "horizon": self.horizon, "seed": self.seed,
             "frame": self.frame.config(), "base_suffix": suffix, "tuning": self.tuning,
-            "weighted": self.weighted, "tuned_on": self.tuned_on,
+            "weighted": self.weighted, "tuned_on": self.tuned_on, "selection": self.selection,
         }  # fmt: skip
         arrays = {f"frame_{k}": v for k, v in self.frame.arrays().items()}
         arrays["base_bytes"] = base_bytes
@@ -418,4 +420,5 @@ class FusedEstimator(InHandEstimator):
                   config.get("weighted", False))  # fmt: skip
         out.tuning = list(config.get("tuning", []))
         out.tuned_on = config.get("tuned_on", "carved" if out.tuning else None)
+        out.selection = config.get("selection", "summed" if out.tuning else None)
         return out

@@ -193,23 +193,22 @@ def model_files(job: dict) -> dict[str, Path]:
 def _fit_fused(job: dict, train: np.ndarray) -> None:
     """The per-frame regressor and the fused estimator on ``train`` rows (see the module)."""
     from predictors.frame_regressor import FrameRegressor
-    from predictors.fused_estimator import FusedEstimator
+    from predictors.fused_estimator import SELECTION, FusedEstimator
     from predictors.pose_estimator import load_estimator
 
     files = model_files(job)
     group, uncertainty = job.get("symmetry_group"), job.get("frame_uncertainty", False)
     tune = _tuning_rows(job) if job.get("fused_tuning") == "validation" else None
     tuned_on = "carved" if tune is None else "tune_rows"
-    if all(files[name].is_file() for name in FUSED):
-        cached = FrameRegressor.load(files["frame_regressor"])
-        fused = FusedEstimator.load(files["mlp_fused"])
-        if (cached.symmetry_group, cached.uncertainty, fused.tuned_on) == (group, uncertainty,
-                                                                           tuned_on):  # fmt: skip
-            return
-    base = load_estimator(_checkpoint(job, job["iterations"]))
     frame = FrameRegressor(HAND_OBJECTS[job["object"]].symmetry_axis, group,
                            iterations=job["fused"], seed=job["seed"], threads=1,
                            uncertainty=uncertainty)  # fmt: skip
+    if all(files[name].is_file() for name in FUSED):  # kept if made as this job asks
+        cached = FusedEstimator.load(files["mlp_fused"])
+        made = (cached.frame.config(), cached.tuned_on, cached.selection)
+        if made == (frame.config(), tuned_on, SELECTION):
+            return
+    base = load_estimator(_checkpoint(job, job["iterations"]))
     fused = FusedEstimator(base, frame, seed=job["seed"]).fit(job["data"], train, tune)
     frame.save(files["frame_regressor"])
     fused.save(files["mlp_fused"])
