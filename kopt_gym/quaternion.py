@@ -32,6 +32,7 @@ __all__ = [
     "angle_between",
     "axis_angle_between",
     "compose",
+    "relative_one",
     "inverse",
     "relative",
 ]
@@ -236,3 +237,14 @@ def relative(a, b):
     xp = _xp(a)
     qi = conjugate(a[..., :4])
     return xp.concatenate([multiply(qi, b[..., :4]), rotate(qi, b[..., 4:] - a[..., 4:])], axis=-1)
+
+
+def relative_one(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """:func:`relative` of two ``(7,)`` numpy poses on MuJoCo's pose functions (a batch-1 loop's
+    version: a fraction of numpy's per-call cost)."""
+    import mujoco
+
+    inv_p, inv_q, out = np.empty(3), np.empty(4), np.empty(7)
+    mujoco.mju_negPose(inv_p, inv_q, a[4:], a[:4])
+    mujoco.mju_mulPose(out[4:], out[:4], inv_p, inv_q, b[4:], b[:4])
+    return out

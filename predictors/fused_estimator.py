@@ -335,9 +335,7 @@ class FusedEstimator(InHandEstimator):
             weights = (1.0, 1.0)
         p_share, r_share = min(1.0, weights[0] * pg), min(1.0, weights[1] * rg)
         palm = self._kinematics.pose(x[:24])
-        inv_p, inv_q, state = np.empty(3), np.empty(4), np.empty(7)
-        mujoco.mju_negPose(inv_p, inv_q, palm[4:], palm[:4])
-        mujoco.mju_mulPose(state[4:], state[:4], inv_p, inv_q, nxt[4:], nxt[:4])
+        state = Q.relative_one(palm, nxt)
         q, turn, q_new = state[:4], np.array([1.0, 0.0, 0.0, 0.0]), np.empty(4)
         if frame.symmetry_axis is not None:  # turn the axis towards the estimate's, keep spin
             a = np.empty(3)

@@ -740,7 +740,7 @@ class MLPPredictor(InHandEstimator):
             s["state"], s["palm"] = pose[0].copy(), None
             if self.encoding.inputs == "palm":
                 s["palm"] = self.kinematics.pose(joints)
-                s["state"] = _relative_single(s["palm"], pose[0])
+                s["state"] = Q.relative_one(s["palm"], pose[0])
             if "velocities" in self.encoding.extras:
                 s["velocities"] = reading.velocities[0].astype(np.float64)
             self._single = s
@@ -752,7 +752,7 @@ class MLPPredictor(InHandEstimator):
         s = self._single
         if s is not None:  # the batch-1 path's state: the pose in the last palm frame
             pose = self._track_state[0][0]
-            s["state"] = pose.copy() if s["palm"] is None else _relative_single(s["palm"], pose)
+            s["state"] = pose.copy() if s["palm"] is None else Q.relative_one(s["palm"], pose)
 
     def predict(self, hand: Any) -> np.ndarray:
         """The next pose ``(7,)`` (or ``(B, 7)``); open loop (the estimate is fed back)."""
@@ -885,11 +885,3 @@ class MLPPredictor(InHandEstimator):
         model._net.eval()
         model._refresh_inference()
         return model
-
-
-def _relative_single(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``T^{A,B}`` of two ``(7,)`` poses with MuJoCo's pose functions."""
-    inv_p, inv_q, out = np.empty(3), np.empty(4), np.empty(7)
-    mujoco.mju_negPose(inv_p, inv_q, a[4:], a[:4])
-    mujoco.mju_mulPose(out[4:], out[:4], inv_p, inv_q, b[4:], b[:4])
-    return out
