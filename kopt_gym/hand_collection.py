@@ -25,7 +25,7 @@ from tqdm.auto import tqdm
 
 from kopt_gym.collection import episode_seed
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.hand_pairs import PairMetadata, PairWriter
+from kopt_gym.hand_pairs import EXTRA_FIELDS, TOUCH_FIELD, PairMetadata, PairWriter
 
 __all__ = [
     "HAND_ENV_ID",
@@ -42,7 +42,8 @@ HAND_ENV_ID = "kopt_gym/ShadowHandTrack-v0"
 def record_hand_episode(env: gym.Env, policy, seed: int, steps: int) -> dict[str, np.ndarray]:
     """One episode of T+1 frames: ``joints`` ``(T+1, 24)`` rad, ``velocities`` ``(T+1, 24)``
     rad/s, ``targets`` ``(T+1, 20)`` rad (row t: the actuator targets in force during the step
-    into frame t; row 0: those of the reset) and ``poses`` ``(T+1, 7)`` (object, world).
+    into frame t; row 0: those of the reset), ``poses`` ``(T+1, 7)`` (object, world) and, from
+    an env with ``touch_sensors=True``, ``touch`` ``(T+1, 97)`` N.
 
     Stops after ``steps`` steps or when the object falls (then T < steps).
     """
@@ -56,19 +57,22 @@ def record_hand_episode(env: gym.Env, policy, seed: int, steps: int) -> dict[str
         frames.append(info)
         if truncated:
             break
-    return {
-        name: np.asarray([f[key] for f in frames])
-        for name, key in (("joints", "joint_angles"), ("velocities", "joint_velocities"),
-                          ("targets", "actuator_targets"), ("poses", "object_pose"))
-    }  # fmt: skip
+    keys = [("joints", "joint_angles"), ("velocities", "joint_velocities"),
+            ("targets", "actuator_targets"), ("poses", "object_pose")]  # fmt: skip
+    if "touch" in info:
+        keys.append(("touch", "touch"))
+    return {name: np.asarray([f[key] for f in frames]) for name, key in keys}
 
 
 def _episode_pairs(episode: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The T consecutive-step pairs of an episode, as :meth:`PairWriter.append` arguments."""
     j, v, p = episode["joints"], episode["velocities"], episode["poses"]
-    return dict(joints_prev=j[:-1], joints=j[1:], object_prev=p[:-1], object=p[1:],
-                velocities_prev=v[:-1], velocities=v[1:], targets=episode["targets"][1:],
-                step=np.arange(1, len(j), dtype=np.int32))  # fmt: skip
+    pairs = dict(joints_prev=j[:-1], joints=j[1:], object_prev=p[:-1], object=p[1:],
+                 velocities_prev=v[:-1], velocities=v[1:], targets=episode["targets"][1:],
+                 step=np.arange(1, len(j), dtype=np.int32))  # fmt: skip
+    if "touch" in episode:
+        pairs["touch"] = episode["touch"][1:]
+    return pairs
 
 
 class HandEpisodeWorker:
@@ -155,6 +159,7 @@ def collect_hand_pairs(
     ray_address: str | None = None,
     episodes_per_task: int = 10,
     callback: Callable[[CollectionProgress], None] | None = None,
+    touch_sensors: bool = False,
 ) -> dict[str, Any]:
     """Collect at least ``pairs`` consecutive-step pairs into ``out_path`` (atomic on finish).
 
@@ -163,6 +168,8 @@ def collect_hand_pairs(
     number of workers.
 
     Args:
+        touch_sensors: run the env with Gym's touch sensors and store them (``touch``, N); the
+            episodes are the same as without (the sensors do not change the dynamics).
         backend: ``"local"`` (a process pool on this machine, the default) or ``"ray"``
             (:class:`kopt_gym.distributed.RayPool` actors; a killed worker's episodes are
             collected again by a fresh one, and written once).
@@ -177,7 +184,9 @@ def collect_hand_pairs(
         raise InvalidArgumentError("pairs, episode_steps and episodes_per_task must be >= 1")
     if backend not in ("local", "ray"):
         raise InvalidArgumentError(f"backend={backend!r}; use 'local' or 'ray'")
-    env_kwargs = {"object": object_name}
+    env_kwargs: dict[str, Any] = {"object": object_name}
+    if touch_sensors:
+        env_kwargs["touch_sensors"] = True
     probe = gym.make(HAND_ENV_ID, **env_kwargs)  # fail fast on bad kwargs
     dt = float(probe.unwrapped.dt)
     probe.close()
@@ -192,7 +201,8 @@ def collect_hand_pairs(
 
         pool = RayPool(HandEpisodeWorker, (env_kwargs, episode_steps), workers, ray_address)
     try:
-        with PairWriter(out_path, metadata, resume=resume) as writer:
+        extras = (*EXTRA_FIELDS, TOUCH_FIELD) if touch_sensors else EXTRA_FIELDS
+        with PairWriter(out_path, metadata, resume=resume, extras=extras) as writer:
             done_rows, first = writer.completed_rows, writer.completed_episodes
             bar = tqdm(total=pairs, initial=min(done_rows, pairs), unit="pair", unit_scale=True,
                        desc=f"collect {object_name} pairs ({backend}, {workers} workers)",

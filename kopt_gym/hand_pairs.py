@@ -17,10 +17,14 @@ path               shape       dtype    meaning
 ``/velocities``    (N, 24)     float32  joint velocities at t, rad/s (optional, v2)
 ``/targets``       (N, 20)     float32  actuator position targets in force from t-1 to t,
                                         rad (optional, v2)
+``/touch``         (N, 97)     float32  the touch sensors at step t, N (optional: an env made
+                                        with ``touch_sensors=True``; needs the v2 arrays)
 =================  ==========  =======  ==================================================
 
 Format version 2 added the three optional proprioceptive arrays (:data:`EXTRA_FIELDS`); a file
-holds all of them or none. Version-1 files (without them) are still read.
+holds all of them or none. Version-1 files (without them) are still read. ``touch``
+(:data:`TOUCH_FIELD`) came later within version 2: a reader that does not know it ignores it,
+and files without it are unchanged.
 
 Joint angles are stored as float32 (resolution below 1e-6 rad for angles up to 4 rad, far finer
 than the simulator's joint noise); object poses stay float64 because the per-step pose change the
@@ -65,6 +69,8 @@ __all__ = [
     "FIELDS",
     "BASE_FIELDS",
     "EXTRA_FIELDS",
+    "TOUCH_FIELD",
+    "N_TOUCH",
     "READABLE_VERSIONS",
     "PairMetadata",
     "PairWriter",
@@ -80,6 +86,7 @@ FORMAT_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 N_JOINTS = 24
 N_ACTUATORS = 20
+N_TOUCH = 97  # touch zones of Gym's touch-sensor hand (92 on the segments and palm, 5 tips)
 # name -> (row shape, storage dtype)
 FIELDS: dict[str, tuple[tuple[int, ...], type]] = {
     "joints_prev": ((N_JOINTS,), np.float32),
@@ -91,9 +98,12 @@ FIELDS: dict[str, tuple[tuple[int, ...], type]] = {
     "velocities_prev": ((N_JOINTS,), np.float32),
     "velocities": ((N_JOINTS,), np.float32),
     "targets": ((N_ACTUATORS,), np.float32),
+    "touch": ((N_TOUCH,), np.float32),
 }
 EXTRA_FIELDS = ("velocities_prev", "velocities", "targets")  # optional, all or none
-BASE_FIELDS = tuple(k for k in FIELDS if k not in EXTRA_FIELDS)  # every file has these
+TOUCH_FIELD = "touch"  # optional, only beside the extras
+BASE_FIELDS = tuple(k for k in FIELDS if k not in (*EXTRA_FIELDS, TOUCH_FIELD))  # in every file
+_EXTRAS_CHOICES = ((), EXTRA_FIELDS, (*EXTRA_FIELDS, TOUCH_FIELD))
 
 
 def partial_path(path: str | os.PathLike) -> Path:
@@ -169,13 +179,17 @@ def _check_format(f: h5py.File, bad) -> None:
 
 
 def _stored_fields(f: h5py.File, bad) -> tuple[str, ...]:
-    """The fields a file holds: every base field, and the extras all or none."""
+    """The fields a file holds: every base field, the extras all or none, then touch."""
     missing = [k for k in BASE_FIELDS if k not in f or not isinstance(f[k], h5py.Dataset)]
     if missing:
         raise bad(f"lacks datasets {missing}")
     extras = [k for k in EXTRA_FIELDS if k in f]
     if extras and len(extras) != len(EXTRA_FIELDS):
         raise bad(f"holds only some of the optional arrays {EXTRA_FIELDS}: {extras}")
+    if TOUCH_FIELD in f:
+        if not extras:
+            raise bad(f"holds {TOUCH_FIELD!r} without the arrays {EXTRA_FIELDS}")
+        extras.append(TOUCH_FIELD)
     return (*BASE_FIELDS, *extras)
 
 
@@ -184,7 +198,8 @@ class PairWriter:
 
     Use ``append`` with ``(B, ...)`` arrays of one episode (any number of calls), then
     ``end_episode()``. ``extras`` names the optional arrays stored (:data:`EXTRA_FIELDS`, all
-    by default, or ``()`` for pairs of joint angles and poses only); ``append`` then needs them.
+    by default; ``()`` for pairs of joint angles and poses only; ``(*EXTRA_FIELDS, "touch")``
+    adds the touch sensors); ``append`` then needs them.
     On an exception the partial file :func:`partial_path` is kept (with every complete episode
     written); ``PairWriter(path, metadata, resume=True)`` reopens it,
     drops rows after the last complete episode and continues. ``completed_episodes`` and
@@ -203,9 +218,10 @@ class PairWriter:
         extras: tuple[str, ...] = EXTRA_FIELDS,
     ) -> None:
         extras = tuple(extras)
-        if extras not in ((), EXTRA_FIELDS):
+        if extras not in _EXTRAS_CHOICES:
             raise InvalidArgumentError(
-                f"extras={extras}; pass {EXTRA_FIELDS} (the default) or () (none)"
+                f"extras={extras}; pass {EXTRA_FIELDS} (the default), () (none) or "
+                f"{(*EXTRA_FIELDS, TOUCH_FIELD)} (with the touch sensors)"
             )
         if not isinstance(metadata, PairMetadata):
             raise InvalidArgumentError(
@@ -325,21 +341,24 @@ class PairWriter:
         velocities_prev: np.ndarray | None = None,
         velocities: np.ndarray | None = None,
         targets: np.ndarray | None = None,
+        touch: np.ndarray | None = None,
     ) -> None:
         """Append ``B`` rows: joints ``(B, 24)`` rad, object poses ``(B, 7)`` world m,
         ``episode`` an int or ``(B,)``, ``step`` ``(B,)``; with the writer's ``extras``, joint
-        velocities ``(B, 24)`` rad/s and actuator targets ``(B, 20)`` rad."""
+        velocities ``(B, 24)`` rad/s, actuator targets ``(B, 20)`` rad and the touch sensors
+        ``(B, 97)`` N."""
         if self._file is None:
             raise RuntimeError("PairWriter is not open; use `with PairWriter(...) as writer`")
         arrays = {"joints_prev": joints_prev, "joints": joints, "object_prev": object_prev}
         arrays["object"] = object
         given = {"velocities_prev": velocities_prev, "velocities": velocities, "targets": targets}
+        given[TOUCH_FIELD] = touch
         for k, v in given.items():
             if (v is not None) != (k in self.fields):
                 raise InvalidArgumentError(
                     f"append(): {k} is {'missing' if v is None else 'given'} but this writer "
-                    f"stores {self.fields}; pass every one of {EXTRA_FIELDS} or create the "
-                    "writer with extras=()"
+                    f"stores {self.fields}; pass exactly those arrays, or create the writer "
+                    f"with the extras= that stores yours (one of {_EXTRAS_CHOICES})"
                 )
             if v is not None:
                 arrays[k] = v
@@ -601,6 +620,11 @@ class PairDataset:
     def has_extras(self) -> bool:
         """Whether the file holds joint velocities and actuator targets (:data:`EXTRA_FIELDS`)."""
         return EXTRA_FIELDS[0] in self.fields
+
+    @property
+    def has_touch(self) -> bool:
+        """Whether the file holds the touch sensors (:data:`TOUCH_FIELD`)."""
+        return TOUCH_FIELD in self.fields
 
     @property
     def episode_ids(self) -> np.ndarray:

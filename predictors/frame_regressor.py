@@ -179,6 +179,12 @@ class FrameRegressor(InHandEstimator):
         kinematics: the palm's kinematic chain (default the Shadow hand's).
         uncertainty: also predict each reading's precision (see the module); read it with
             :meth:`palm_estimate` ``(..., precision=True)``.
+        touch: also read the 97 touch sensors (``HandReading.touch``: pairs collected with
+            ``scripts/collect_hand.py --touch``, an env made with ``touch_sensors=True``) as
+            contact flags (force > 0). A scratch A/B (192k egg frames, seed 21, 20 % of the
+            episodes held out, 8k iterations; median per-frame axis error / position error):
+            without touch 19.4 deg / 8.5 mm, flags 15.8 / 5.6, ``log(1 + force)`` 16.5 / 6.0,
+            both 15.9 / 5.8: where the fingers touch matters, not how hard.
     """
 
     name = "frame_regressor"
@@ -198,6 +204,7 @@ class FrameRegressor(InHandEstimator):
         progress: bool = False,
         kinematics: PalmKinematics | None = None,
         uncertainty: bool = False,
+        touch: bool = False,
     ) -> None:
         if symmetry_axis is not None:
             axis = np.asarray(symmetry_axis, dtype=float)
@@ -223,6 +230,8 @@ class FrameRegressor(InHandEstimator):
             raise InvalidArgumentError(f"lr={lr!r}; pass a positive number")
         self.symmetry_axis = symmetry_axis
         self.uncertainty = bool(uncertainty)
+        self.touch = bool(touch)
+        self.requires = ("velocities", "targets", "touch") if self.touch else self.requires
         self.hidden = hidden
         self.iterations, self.batch_size, self.lr = int(iterations), int(batch_size), float(lr)
         self.seed, self.threads, self.progress = int(seed), threads, progress
@@ -243,9 +252,13 @@ class FrameRegressor(InHandEstimator):
 
     # -- data ---------------------------------------------------------------------------------
 
-    @staticmethod
-    def _inputs(reading: HandReading) -> np.ndarray:
-        return np.concatenate([reading.joints, reading.velocities, reading.targets], axis=-1)
+    def _inputs(self, reading: HandReading) -> np.ndarray:
+        """The network's raw inputs ``(..., 68)`` (joints, velocities, targets), ``(..., 165)``
+        with the touch sensors' contact flags (1 where a zone feels a force, else 0)."""
+        parts = [reading.joints, reading.velocities, reading.targets]
+        if self.touch:
+            parts.append((reading.touch > 0).astype(np.float64))
+        return np.concatenate(parts, axis=-1)
 
     def _read(self, data: Any, rows: np.ndarray | None) -> dict[str, np.ndarray]:
         if isinstance(data, (str, os.PathLike)):
@@ -257,20 +270,29 @@ class FrameRegressor(InHandEstimator):
                     f"{data.path} has no joint velocities / actuator targets, which the frame "
                     "regressor reads; collect it again with scripts/collect_hand.py"
                 )
+            if self.touch and not data.has_touch:
+                raise DatasetError(
+                    f"{data.path} has no touch sensors, which FrameRegressor(touch=True) reads; "
+                    "collect pairs with scripts/collect_hand.py --touch (or pass touch=False)"
+                )
             rows = np.arange(len(data)) if rows is None else np.sort(np.asarray(rows))
-            return data.read(rows, fields=_FIELDS)
+            return data.read(rows, fields=self._fields)
         if isinstance(data, Mapping):
-            missing = [k for k in _FIELDS if k not in data]
+            missing = [k for k in self._fields if k not in data]
             if missing:
                 raise InvalidArgumentError(
-                    f"pair arrays lack {missing}; pass a PairDataset or a dict with {_FIELDS}"
+                    f"pair arrays lack {missing}; pass a PairDataset or a dict with {self._fields}"
                 )
             n = len(data["joints"])
             rows = np.arange(n) if rows is None else np.asarray(rows)
-            return {k: np.asarray(data[k])[rows] for k in _FIELDS}
+            return {k: np.asarray(data[k])[rows] for k in self._fields}
         raise InvalidArgumentError(
             f"data is a {type(data).__name__}; pass a PairDataset, its path or a dict of arrays"
         )
+
+    @property
+    def _fields(self) -> tuple[str, ...]:
+        return (*_FIELDS, "touch") if self.touch else _FIELDS
 
     def _labels(self, joints: np.ndarray, objects: np.ndarray) -> np.ndarray:
         """Targets ``(N, 3 + rotation_dim)`` (float32): palm-frame position (m) and axis / 6-D
@@ -295,7 +317,8 @@ class FrameRegressor(InHandEstimator):
         import torch
 
         pairs = self._read(data, rows)
-        reading = HandReading(pairs["joints"], pairs["velocities"], pairs["targets"])
+        reading = HandReading(pairs["joints"], pairs["velocities"], pairs["targets"],
+                              pairs.get("touch"))  # fmt: skip
         reading.check(self.requires, (len(pairs["joints"]),))
         x = self._inputs(reading).astype(np.float32)
         y = self._labels(pairs["joints"], pairs["object"])
@@ -392,7 +415,8 @@ class FrameRegressor(InHandEstimator):
         ]
 
     def _forward(self, h: np.ndarray) -> np.ndarray:
-        """The network's raw outputs ``(B, K)`` for standardised inputs ``(B, 68)``."""
+        """The network's raw outputs ``(B, K)`` for standardised inputs ``(B, D)`` (D = 68, or
+        165 with touch)."""
         h = h.astype(np.float32)
         last = len(self._layers) - 1
         for i, (w, b) in enumerate(self._layers):
@@ -433,8 +457,8 @@ class FrameRegressor(InHandEstimator):
         return position, rot, relative
 
     def _estimate_one(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`palm_estimate` of one reading's inputs ``x`` ``(68,)`` (joints, velocities,
-        targets; finite), for a controller's batch-1 loop: the position ``(3,)``, the axis
+        """:meth:`palm_estimate` of one reading's inputs ``x`` ``(D,)`` (:meth:`_inputs`;
+        finite), for a controller's batch-1 loop: the position ``(3,)``, the axis
         ``(3,)`` or quaternion ``(4,)`` and the relative precisions ``(2,)`` (ones without
         ``uncertainty``)."""
         nm = self._norm
@@ -481,7 +505,7 @@ class FrameRegressor(InHandEstimator):
         return {
             "symmetry_axis": None if self.symmetry_axis is None else list(self.symmetry_axis),
             "symmetry_group": self.symmetry_group, "uncertainty": self.uncertainty,
-            "hidden": list(self.hidden), "iterations": self.iterations,
+            "touch": self.touch, "hidden": list(self.hidden), "iterations": self.iterations,
             "batch_size": self.batch_size, "lr": self.lr, "seed": self.seed,
         }  # fmt: skip
 

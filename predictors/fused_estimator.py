@@ -241,7 +241,7 @@ class FusedEstimator(InHandEstimator):
         """Per-frame palm-frame estimates and palm poses for every episode and step."""
         e = hands.joints.shape[0]
         window = hands.take((slice(None), slice(0, steps + 1)))
-        flat = HandReading(*(None if a is None else a.reshape(e * (steps + 1), -1) for a in window))
+        flat = window.map(lambda a: a.reshape(e * (steps + 1), -1))
         return tuple(a.reshape(e, steps + 1, *a.shape[1:]) for a in self._frame_at(flat))
 
     def _frame_at(self, reading: HandReading):
@@ -250,7 +250,7 @@ class FusedEstimator(InHandEstimator):
         the shares' weights ``(B, 2)`` (position, rotation; ones unless ``weighted``)."""
         finite = np.isfinite(reading.joints).all(-1)
         joints = np.where(finite[:, None], reading.joints, 0.0)
-        clean = HandReading(joints, *(np.nan_to_num(a) for a in reading[1:]))
+        clean = reading.map(np.nan_to_num)._replace(joints=joints)
         if self.weighted:
             position, rotation, weights = self.frame.palm_estimate(clean, precision=True)
         else:
@@ -323,11 +323,11 @@ class FusedEstimator(InHandEstimator):
     def _pull_one(self, nxt: np.ndarray, reading: HandReading, pg: float, rg: float):
         """:meth:`_pull` of one world pose ``(7,)`` at one unbatched reading."""
         frame = self.frame
-        x = np.concatenate([reading.joints, reading.velocities, reading.targets])
+        x = frame._inputs(reading)  # (68,) or (165,) with touch
         if not np.isfinite(x).all():
             if not np.isfinite(x[:24]).all():
                 return np.full(7, np.nan)
-            x = np.nan_to_num(x)  # as _frame_at: zeros for NaN velocities and targets
+            x = np.nan_to_num(x)  # as _frame_at: zeros for NaN velocities, targets, touch
         if not np.isfinite(nxt).all():
             return np.full(7, np.nan)
         position, rotation, weights = frame._estimate_one(x)

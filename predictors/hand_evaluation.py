@@ -24,7 +24,7 @@ import numpy as np
 
 from kopt_gym import metrics
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.hand_pairs import PairDataset
+from kopt_gym.hand_pairs import N_TOUCH, PairDataset
 from kopt_gym.stats import median_ci, paired_tests
 from predictors.pose_estimator import HandReading, InHandEstimator
 
@@ -82,6 +82,9 @@ def held_out_episodes(
     e, width = len(chosen), steps + 1
     arrays = {k: np.full((e, width, w), np.nan) for k, w in fields.items()}
     arrays["targets"] = np.full((e, width, 20), np.nan)
+    touch = dataset.has_touch
+    if touch:
+        arrays["touch"] = np.full((e, width, N_TOUCH), np.nan)
     poses = np.full((e, width, 7), np.nan)
     lengths = np.zeros(e, dtype=np.int64)
     extras = dataset.has_extras
@@ -100,8 +103,12 @@ def held_out_episodes(
             arrays["velocities"][i, 1 : n + 1] = data["velocities"][rows_i]
             arrays["targets"][i, 1 : n + 1] = data["targets"][rows_i]
             arrays["targets"][i, 0] = data["targets"][rows_i[0]]  # unused (no step into 0)
+        if touch:  # frame 0's reading is not stored: its first pair's (unused, as the target)
+            arrays["touch"][i, 1 : n + 1] = data["touch"][rows_i]
+            arrays["touch"][i, 0] = data["touch"][rows_i[0]]
     hands = HandReading(arrays["joints"], arrays["velocities"] if extras else None,
-                        arrays["targets"] if extras else None)  # fmt: skip
+                        arrays["targets"] if extras else None,
+                        arrays["touch"] if touch else None)  # fmt: skip
     return Episodes(hands, poses, lengths)
 
 

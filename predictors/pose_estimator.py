@@ -31,7 +31,7 @@ from typing import Any, NamedTuple, TypeVar
 import numpy as np
 
 from kopt_gym.errors import CheckpointError, InvalidArgumentError, NotFittedError
-from kopt_gym.hand_pairs import N_ACTUATORS, N_JOINTS
+from kopt_gym.hand_pairs import N_ACTUATORS, N_JOINTS, N_TOUCH
 
 __all__ = ["HandReading", "InHandEstimator", "load_estimator", "ESTIMATOR_KINDS"]
 
@@ -46,7 +46,7 @@ ESTIMATOR_KINDS = {
     "frame_regressor": "predictors.frame_regressor:FrameRegressor",
     "fused_estimator": "predictors.fused_estimator:FusedEstimator",
 }
-_WIDTHS = {"joints": N_JOINTS, "velocities": N_JOINTS, "targets": N_ACTUATORS}
+_WIDTHS = {"joints": N_JOINTS, "velocities": N_JOINTS, "targets": N_ACTUATORS, "touch": N_TOUCH}
 
 
 class HandReading(NamedTuple):
@@ -57,11 +57,13 @@ class HandReading(NamedTuple):
         velocities: joint velocities, rad/s (same order), or None.
         targets: the 20 actuator position targets in force during the step into this reading,
             rad, or None.
+        touch: the 97 touch sensors of an env made with ``touch_sensors=True``, N, or None.
     """
 
     joints: np.ndarray
     velocities: np.ndarray | None = None
     targets: np.ndarray | None = None
+    touch: np.ndarray | None = None
 
     @classmethod
     def from_info(cls, info: Mapping[str, Any]) -> HandReading:
@@ -70,12 +72,13 @@ class HandReading(NamedTuple):
             np.asarray(info["joint_angles"], dtype=float),
             _optional(info.get("joint_velocities")),
             _optional(info.get("actuator_targets")),
+            _optional(info.get("touch")),
         )
 
     @classmethod
     def from_pairs(cls, pairs: Mapping[str, np.ndarray], side: str = "next") -> HandReading:
         """The previous (``side="prev"``) or next readings of pair arrays; a pair's target is
-        that of its step, so only the next side has one."""
+        that of its step, and its touch reading that of step t, so only the next side has them."""
         if side not in ("prev", "next"):
             raise InvalidArgumentError(f"side={side!r}; use 'prev' or 'next'")
         sfx = "_prev" if side == "prev" else ""
@@ -83,6 +86,7 @@ class HandReading(NamedTuple):
             np.asarray(pairs[f"joints{sfx}"], dtype=float),
             _optional(pairs.get(f"velocities{sfx}")),
             _optional(pairs.get("targets")) if side == "next" else None,
+            _optional(pairs.get("touch")) if side == "next" else None,
         )
 
     @classmethod
@@ -96,7 +100,12 @@ class HandReading(NamedTuple):
 
     def take(self, index) -> HandReading:
         """The readings at ``index`` of the leading axes (e.g. one time step of a sequence)."""
-        return HandReading(*(None if a is None else a[index] for a in self))
+        return self.map(lambda a: a[index])
+
+    def map(self, fn) -> HandReading:
+        """``fn`` applied to every field present (absent ones stay None), e.g.
+        ``reading.map(lambda a: np.stack([a] * 3))`` for three hands reading alike."""
+        return HandReading(*(None if a is None else fn(a) for a in self))
 
     def check(self, requires: tuple[str, ...], lead: tuple[int, ...] | None = None) -> None:
         """Raise InvalidArgumentError unless the fields in ``requires`` are present, every field
@@ -104,6 +113,12 @@ class HandReading(NamedTuple):
         lead = self.joints.shape[:-1] if lead is None else lead
         for name in ("joints", *requires):
             value = getattr(self, name)
+            if value is None and name == "touch":
+                raise InvalidArgumentError(
+                    "this estimator reads touch but the HandReading has none; make the env with "
+                    "touch_sensors=True and pass HandReading.from_info(info), or pair data "
+                    "collected with scripts/collect_hand.py --touch"
+                )
             if value is None:
                 raise InvalidArgumentError(
                     f"this estimator reads {name} but the HandReading has none; pass "
@@ -122,6 +137,8 @@ class HandReading(NamedTuple):
             out["velocities_prev"], out["velocities"] = previous.velocities, self.velocities
         if self.targets is not None:
             out["targets"] = self.targets
+        if self.touch is not None:
+            out["touch"] = self.touch
         return out
 
 
@@ -249,7 +266,7 @@ def _reading(hand: Any) -> HandReading:
 
 
 def _batched(reading: HandReading, single: bool) -> HandReading:
-    return HandReading(*(None if a is None else a[None] for a in reading)) if single else reading
+    return reading.map(lambda a: a[None]) if single else reading
 
 
 def load_estimator(path: str | os.PathLike) -> InHandEstimator:

@@ -11,7 +11,8 @@ Examples:
         pairs/s with 1 and then 2 workers in the same run (temporary files, nothing kept).
 
 An interrupted run resumes from runs/hand/pairs_egg.partial.h5 (add --fresh to start over).
-Every file holds joint velocities and actuator targets besides joint angles and object poses.
+Every file holds joint velocities and actuator targets besides joint angles and object poses;
+--touch adds Gym's 97 touch sensors (runs/hand/pairs_egg_touch.h5; the same episodes).
 """
 
 from __future__ import annotations
@@ -65,6 +66,9 @@ def main(argv: list[str] | None = None) -> dict:
                         help="episodes per Ray task")  # fmt: skip
     parser.add_argument("--scaling", type=int, default=None, metavar="PAIRS",
                         help="pairs/s with 1 and 2 workers, PAIRS pairs each")  # fmt: skip
+    parser.add_argument("--touch", action="store_true",
+                        help="also store Gym's 97 touch sensors (the env's touch_sensors=True; "
+                        "default name pairs_OBJECT_touch.h5)")  # fmt: skip
     parser.add_argument("--fresh", action="store_true", help="discard a partial earlier run")
     parser.add_argument("--json", type=Path, default=None, help="write the summary here")
     args = parser.parse_args(argv)
@@ -75,14 +79,15 @@ def main(argv: list[str] | None = None) -> dict:
     if args.scaling is not None:
         summary = scaling(args)
     else:
-        path = args.out / (args.name or f"pairs_{args.object}.h5")
+        default_name = f"pairs_{args.object}{'_touch' if args.touch else ''}.h5"
+        path = args.out / (args.name or default_name)
         if args.fresh:
             partial_path(path).unlink(missing_ok=True)
         summary = collect_hand_pairs(
             path, pairs=args.pairs, object_name=args.object, episode_steps=args.episode_steps,
             seed=args.seed, workers=args.workers, resume=True,
             backend="ray" if args.ray else "local", episodes_per_task=args.episodes_per_task,
-            ray_address=None if args.ray in (None, LOCAL) else args.ray,
+            ray_address=None if args.ray in (None, LOCAL) else args.ray, touch_sensors=args.touch,
         )  # fmt: skip
         summary["load_average_after"] = os.getloadavg()
     print(json.dumps(summary))

@@ -357,3 +357,61 @@ def test_the_benchmark_tunes_on_held_out_episodes_it_does_not_test_on(dataset):
     with pytest.raises(InvalidArgumentError, match="reads velocities"):
         FrameRegressor(hidden=(4,), iterations=1).fit(dataset, np.arange(50)).palm_estimate(
             HandReading(np.zeros((1, 24))))  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def touch_dataset(tmp_path_factory):
+    """Pairs whose object sits 12 mm to one side or the other of where the joints put it, a side
+    drawn per row that only one touch zone feels (the other zones: random contacts)."""
+    from kopt_gym.hand_pairs import EXTRA_FIELDS, TOUCH_FIELD
+
+    data = determined_pairs(60, seed=3)
+    rng = np.random.default_rng(11)
+    side = rng.integers(0, 2, len(data["joints"]))
+    shift = np.zeros((len(side), 7))
+    shift[:, 0], shift[:, 4] = 1.0, np.where(side == 1, 0.012, -0.012)
+    data["object"] = Q.compose(data["object"], shift)
+    touch = rng.exponential(0.5, (len(side), 97)) * (rng.random((len(side), 97)) < 0.05)
+    touch[:, 40] = side * rng.uniform(0.1, 2.0, len(side))  # zone 40 feels the shifted side
+    data["touch"] = touch
+    path = tmp_path_factory.mktemp("fused") / "touch.h5"
+    with PairWriter(path, PairMetadata("synthetic", seed=0), chunk_rows=256,
+                    extras=(*EXTRA_FIELDS, TOUCH_FIELD)) as w:  # fmt: skip
+        for e in range(60):
+            sel = data["episode"] == e
+            w.append(**{k: v[sel] for k, v in data.items()})
+            w.end_episode()
+    with PairDataset.open(path) as ds:
+        yield ds
+
+
+def test_touch_tells_the_regressor_what_the_joints_cannot(touch_dataset, dataset, tmp_path):
+    rows = np.flatnonzero(touch_dataset.episode_ids < 48)
+    held = touch_dataset.read(np.flatnonzero(touch_dataset.episode_ids >= 48))
+    reading = HandReading.from_pairs(held)
+    assert reading.touch is not None and reading.touch.shape == (len(held["joints"]), 97)
+    truth = Q.relative(shadow_palm().poses(held["joints"].astype(float)), held["object"])[:, 4:]
+    errors = {}
+    for touch in (False, True):
+        frame = FrameRegressor(AXIS, hidden=(64, 64), iterations=1500, batch_size=256,
+                               touch=touch).fit(touch_dataset, rows)  # fmt: skip
+        position, _ = frame.palm_estimate(reading)
+        errors[touch] = np.median(np.linalg.norm(position - truth, axis=1)) * 1000
+    # without touch the side is a coin toss (~12 mm off); with it the regressor knows the side
+    assert errors[True] < 0.5 * errors[False], errors  # measured 4.6 vs 12.4 mm
+    # the file keeps the setting; a fused estimate with it runs one hand as it runs many
+    loaded = load_estimator(frame.save(tmp_path / "touch.npz"))
+    assert loaded.touch and loaded.requires == ("velocities", "targets", "touch")
+    fused = FusedEstimator(ConstantPose(), loaded, position_gain=0.3, rotation_gain=0.1)
+    episodes = held_out_episodes(touch_dataset, np.flatnonzero(touch_dataset.episode_ids >= 56), 20)
+    hands = episodes.hands.take((slice(None), slice(0, 21)))
+    batched = fused.track(episodes.poses[:, 0], hands)
+    one = fused.track(episodes.poses[2, 0], hands.take(2))
+    np.testing.assert_allclose(one, batched[2], atol=1e-6)
+    # a reading or a file without touch says how to get it
+    with pytest.raises(InvalidArgumentError, match="touch_sensors=True"):
+        loaded.palm_estimate(reading._replace(touch=None))
+    from kopt_gym.errors import DatasetError
+
+    with pytest.raises(DatasetError, match="--touch"):
+        FrameRegressor(AXIS, hidden=(8,), iterations=5, touch=True).fit(dataset)

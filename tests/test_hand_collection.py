@@ -54,6 +54,20 @@ def test_collected_pairs_are_consecutive_steps_and_the_same_on_two_workers(tmp_p
         assert np.abs(ra["targets"][:, :2] - ra["joints"][:, :2]).mean() < 0.2
 
 
+def test_a_touch_collection_holds_the_same_episodes_and_their_touch(tmp_path):
+    kwargs = dict(pairs=120, episode_steps=40, seed=4, workers=1, progress=False)
+    collect_hand_pairs(tmp_path / "plain.h5", **kwargs)
+    collect_hand_pairs(tmp_path / "touch.h5", touch_sensors=True, **kwargs)
+    with PairDataset.open(tmp_path / "plain.h5") as a, PairDataset.open(tmp_path / "touch.h5") as b:
+        assert not a.has_touch and b.has_touch and b.fields == (*a.fields, "touch")
+        ra, rb = a.read(), b.read()
+        for key in a.fields:
+            np.testing.assert_array_equal(ra[key], rb[key], err_msg=key)
+        assert rb["touch"].shape == (len(rb["joints"]), 97) and (rb["touch"] >= 0).all()
+        assert (rb["touch"] > 0).any(1).mean() > 0.9  # the egg touches the hand in most steps
+        assert b.metadata.env_kwargs["touch_sensors"] is True
+
+
 @pytest.mark.slow
 def test_ray_collection_survives_a_killed_worker_without_loss_or_duplicates(tmp_path):
     pytest.importorskip("ray")

@@ -13,8 +13,10 @@ import pytest
 from kopt_gym.errors import DatasetError, InvalidArgumentError
 from kopt_gym.hand_pairs import (
     BASE_FIELDS,
+    EXTRA_FIELDS,
     FIELDS,
     FORMAT_VERSION,
+    TOUCH_FIELD,
     PairDataset,
     PairMetadata,
     PairWriter,
@@ -68,25 +70,50 @@ def concat(episodes):
     return {k: np.concatenate([ep[k] for ep in episodes]) for k in episodes[0]}
 
 
-def test_round_trip(tmp_path, episodes):
+@pytest.mark.parametrize("touch", [False, True], ids=["no_touch", "touch"])
+def test_round_trip(tmp_path, episodes, touch):
     path = tmp_path / "pairs.h5"
-    write(path, episodes)
+    if touch:
+        rng = np.random.default_rng(1)
+        episodes = [dict(ep, touch=rng.exponential(size=(len(ep["step"]), 97))) for ep in episodes]
+    write(path, episodes, extras=(*EXTRA_FIELDS, TOUCH_FIELD) if touch else EXTRA_FIELDS)
     assert not partial_path(path).exists()
     want = concat(episodes)
     with PairDataset.open(path) as ds:
         assert len(ds) == len(want["step"])
         assert ds.metadata == META
+        assert ds.has_touch == touch and set(ds.fields) == set(want)
         np.testing.assert_array_equal(ds.episodes, np.arange(8))
         got = ds.read()
-        for k, (_, dtype) in FIELDS.items():
-            assert got[k].dtype == dtype
-            np.testing.assert_allclose(got[k], want[k].astype(dtype))
+        for k in ds.fields:
+            assert got[k].dtype == FIELDS[k][1]
+            np.testing.assert_allclose(got[k], want[k].astype(FIELDS[k][1]))
         rows = np.array([40, 3, 3, 100, 0])
         sub = ds.read(rows)
-        for k in FIELDS:
+        for k in ds.fields:
             np.testing.assert_array_equal(sub[k], got[k][rows])
         with h5py.File(path) as f:
             assert f["joints"].fletcher32 and f["joints"].chunks == (16, 24)
+
+
+def test_touch_needs_its_writer_and_the_extras(tmp_path, episodes):
+    touch = np.zeros((len(episodes[0]["step"]), 97))
+    with PairWriter(tmp_path / "a.h5", META) as w:  # the default extras store no touch
+        with pytest.raises(InvalidArgumentError, match="touch is given"):
+            w.append(**episodes[0], touch=touch)
+    with PairWriter(tmp_path / "b.h5", META, extras=(*EXTRA_FIELDS, TOUCH_FIELD)) as w:
+        with pytest.raises(InvalidArgumentError, match="touch is missing"):
+            w.append(**episodes[0])
+        with pytest.raises(InvalidArgumentError, match="touch has shape"):
+            w.append(**episodes[0], touch=touch[:, :90])
+    with pytest.raises(InvalidArgumentError, match="extras="):
+        PairWriter(tmp_path / "c.h5", META, extras=(TOUCH_FIELD,))
+    bare = [{k: ep[k] for k in BASE_FIELDS} for ep in episodes[:1]]
+    write(tmp_path / "d.h5", bare, extras=())
+    with h5py.File(tmp_path / "d.h5", "a") as f:  # touch without the arrays it comes with
+        f.create_dataset(TOUCH_FIELD, data=np.zeros((len(touch), 97), np.float32))
+    with pytest.raises(DatasetError, match="touch"):
+        PairDataset.open(tmp_path / "d.h5")
 
 
 def test_append_validates(tmp_path, episodes):
@@ -122,7 +149,7 @@ def test_interrupted_writer_leaves_no_file_and_resume_continues(tmp_path, episod
     write(fresh, episodes)
     with PairDataset.open(path) as a, PairDataset.open(fresh) as b:
         ra, rb = a.read(), b.read()
-        for k in FIELDS:
+        for k in a.fields:
             np.testing.assert_array_equal(ra[k], rb[k])
 
 
@@ -263,7 +290,7 @@ os._exit(0)
     write(fresh, episodes)
     with PairDataset.open(path) as a, PairDataset.open(fresh) as b:
         ra, rb = a.read(), b.read()
-        for k in FIELDS:
+        for k in a.fields:
             np.testing.assert_array_equal(ra[k], rb[k])
 
 

@@ -323,9 +323,7 @@ def test_one_hand_path_equals_the_batched_path(which, request, pairs, split):
         model = request.getfixturevalue(which)
     objects, hands = _episode()
     single = model.track(objects[0], hands)  # (21, 7): MuJoCo pose functions
-    batched = model.track(
-        np.stack([objects[0]] * 3), HandReading(*(np.stack([a] * 3) for a in hands))
-    )
+    batched = model.track(np.stack([objects[0]] * 3), hands.map(lambda a: np.stack([a] * 3)))
     assert single.shape == (21, 7) and batched.shape == (3, 21, 7)
     np.testing.assert_array_equal(single[0], objects[0])
     np.testing.assert_allclose(batched[1], single, atol=1e-9)

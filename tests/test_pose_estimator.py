@@ -65,7 +65,7 @@ def test_every_estimator_fits_tracks_saves_and_loads_alike(name, data, tmp_path)
     assert type(loaded) is type(estimator)
     np.testing.assert_allclose(loaded.track(start, hands), track, atol=1e-12)
     # many hands at once: the same as one at a time, up to the float32 networks' rounding
-    many = loaded.track(np.stack([start] * 2), HandReading(*(np.stack([a] * 2) for a in hands)))
+    many = loaded.track(np.stack([start] * 2), hands.map(lambda a: np.stack([a] * 2)))
     np.testing.assert_allclose(many[1], track, atol=1e-6)
 
 
@@ -79,13 +79,13 @@ def test_a_correction_is_where_the_next_open_loop_step_starts(name, data):
              for r in rows]  # fmt: skip
     fixed = data["object"][rows[2]]  # a pose other than the track's own
     for single in (True, False):
-        wrap = (lambda a: a) if single else (lambda a: None if a is None else a[None])
-        estimator.reset(wrap(data["object_prev"][rows[0]]), HandReading(*map(wrap, hands[0])))
-        estimator.predict(HandReading(*map(wrap, hands[1])))
+        wrap = (lambda a: a) if single else (lambda a: a[None])
+        estimator.reset(wrap(data["object_prev"][rows[0]]), hands[0].map(wrap))
+        estimator.predict(hands[1].map(wrap))
         estimator.correct(wrap(fixed))
-        step = estimator.predict(HandReading(*map(wrap, hands[2])))
-        expected = estimator.predict_batch(HandReading(*(a[None] for a in hands[1])),
-                                           HandReading(*(a[None] for a in hands[2])),
+        step = estimator.predict(hands[2].map(wrap))
+        expected = estimator.predict_batch(hands[1].map(lambda a: a[None]),
+                                           hands[2].map(lambda a: a[None]),
                                            fixed[None])[0]  # fmt: skip
         np.testing.assert_allclose(step if single else step[0], expected, atol=1e-9)
     with pytest.raises(InvalidArgumentError, match=r"shape \(7,\); pass \(1, 7\)"):

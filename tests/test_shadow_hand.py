@@ -117,6 +117,36 @@ def test_every_object_loads_and_rests_on_the_palm(make_hand, name):
     assert env.unwrapped.data.warning.number.sum() == 0
 
 
+@pytest.mark.parametrize("name", list(HAND_OBJECTS))
+def test_touch_sensors_add_readings_and_change_nothing_else(make_hand, name):
+    from gymnasium.utils.env_checker import check_env
+
+    plain, touch = make_hand(object=name), make_hand(object=name, touch_sensors=True)
+    obs_p, info_p = plain.reset(seed=5)
+    obs_t, info_t = touch.reset(seed=5)
+    assert touch.observation_space["touch"].shape == (97,) and "touch" not in obs_p
+    assert len(touch.unwrapped.touch_sensor_names) == 97
+    rng, felt = np.random.default_rng(0), []
+    for _ in range(30):
+        action = rng.uniform(-1, 1, 20).astype(np.float32)
+        obs_p, _, term_p, _, info_p = plain.step(action)
+        obs_t, _, term_t, _, info_t = touch.step(action)
+        # the same episode, bit for bit: the sensors only read the contacts
+        np.testing.assert_array_equal(obs_t["observation"], obs_p["observation"])
+        np.testing.assert_array_equal(info_t["object_pose"], info_p["object_pose"])
+        assert term_t == term_p
+        np.testing.assert_array_equal(obs_t["touch"], info_t["touch"])
+        assert (info_t["touch"] >= 0).all()
+        felt.append(int((info_t["touch"] > 0).sum()))
+        if term_p:
+            break
+    # the object rests on the palm and fingers: some zones feel it, most do not
+    assert 1 <= np.median(felt) <= 40
+    check_env(touch.unwrapped, skip_render_check=True)
+    with pytest.raises(InvalidArgumentError, match="touch_sensors must be True or False"):
+        ShadowHandTrackEnv(object=name, touch_sensors="yes")
+
+
 def test_the_random_policy_keeps_the_egg_for_100_steps_in_most_episodes(make_hand):
     env = make_hand()
     policy = RandomHandPolicy.for_env(env, seed=0)

@@ -21,6 +21,7 @@ __all__ = [
     "HAND_OBJECTS",
     "HAND_JOINTS",
     "DROP_HEIGHT",
+    "touch_sensor_ids",
 ]
 
 FRAME_SKIP = 20  # physics steps of 0.002 s per env step of 0.04 s, as Gym's hand envs
@@ -68,20 +69,35 @@ class HandObject:
     """
 
     scene: str  # file in gymnasium_robotics/envs/assets/hand
+    touch_scene: str  # the same scene with Gym's touch sensors (``*_touch_sensors.xml``)
     symmetry_axis: tuple[float, float, float] | None = None
     symmetry_group: str | None = None
 
 
 HAND_OBJECTS: dict[str, HandObject] = {
-    "egg": HandObject("manipulate_egg.xml", symmetry_axis=(0.0, 0.0, 1.0)),
-    "block": HandObject("manipulate_block.xml", symmetry_group="O"),
-    "pen": HandObject("manipulate_pen.xml", symmetry_axis=(0.0, 0.0, 1.0)),
+    "egg": HandObject(
+        "manipulate_egg.xml", "manipulate_egg_touch_sensors.xml", symmetry_axis=(0.0, 0.0, 1.0)
+    ),
+    "block": HandObject(
+        "manipulate_block.xml", "manipulate_block_touch_sensors.xml", symmetry_group="O"
+    ),
+    "pen": HandObject(
+        "manipulate_pen.xml", "manipulate_pen_touch_sensors.xml", symmetry_axis=(0.0, 0.0, 1.0)
+    ),
 }
 
 
-def _scene_path(object: str) -> str:
+def _scene_path(object: str, touch_sensors: bool = False) -> str:
     root = gymnasium_robotics_assets("hand", used_by="ShadowHandTrack-v0 (the Shadow hand)")
-    return str(root / HAND_OBJECTS[object].scene)
+    hand_object = HAND_OBJECTS[object]
+    return str(root / (hand_object.touch_scene if touch_sensors else hand_object.scene))
+
+
+def touch_sensor_ids(model: mujoco.MjModel) -> np.ndarray:
+    """``(K,)`` ids of the model's touch sensors, in the model's order (Gym's touch-sensor hand:
+    K = 97 zones on the palm and the finger segments; each reads one value, the normal contact
+    force summed over its zone, N)."""
+    return np.flatnonzero(model.sensor_type == mujoco.mjtSensor.mjSENS_TOUCH)
 
 
 def _hand_model(path: str) -> mujoco.MjModel:
@@ -146,6 +162,11 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
     - ``joint_noise`` (float, 0.05 rad): half-width of the start targets' uniform noise.
     - ``object_position_noise`` (float, 0.005 m): std of the object's start position noise.
     - ``settle_steps`` (int, 10): env steps run at reset before the episode starts (0.4 s).
+    - ``touch_sensors`` (bool, False): load Gym's touch-sensor version of the scene
+      (``manipulate_*_touch_sensors.xml``: the same bodies, geoms and dynamics, plus 97 touch
+      zones on the palm and finger segments, :attr:`touch_sensor_names`); the observation then
+      adds ``touch`` ``Box(0, MAX_TOUCH_FORCE = 100, (97,))`` (N, clipped) and ``info``
+      holds ``touch`` (97,) unclipped.
     - ``render_mode``, ``width``, ``height``, ``camera_name``, ``default_camera_config``: as in
       Gymnasium's MuJoCo envs.
 
@@ -155,7 +176,8 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
     (20,) rad, the position targets in force during the step that just ended.
 
     ## Version History
-    - v0: initial version; ``info["joint_velocities"]`` added later (same dynamics).
+    - v0: initial version; ``info["joint_velocities"]`` added later (same dynamics), then the
+      optional ``touch_sensors`` (off by default; the same dynamics either way).
     """
 
     metadata = {
@@ -163,6 +185,7 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
         "render_fps": 25,
     }
     MAX_JOINT_SPEED = 100.0  # rad/s, observation bound
+    MAX_TOUCH_FORCE = 100.0  # N, observation bound of a touch zone (the egg's reach ~7 N)
 
     def __init__(
         self,
@@ -171,6 +194,7 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
         joint_noise: float = 0.05,
         object_position_noise: float = 0.005,
         settle_steps: int = 10,
+        touch_sensors: bool = False,
         render_mode: str | None = None,
         width: int = 480,
         height: int = 480,
@@ -189,16 +213,21 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
             raise InvalidArgumentError("object_position_noise must be in [0, 0.02] m")
         if int(settle_steps) != settle_steps or settle_steps < 0:
             raise InvalidArgumentError(f"settle_steps must be an int >= 0, got {settle_steps!r}")
+        if not isinstance(touch_sensors, (bool, np.bool_)):
+            raise InvalidArgumentError(
+                f"touch_sensors must be True or False, got {touch_sensors!r}"
+            )
 
         utils.EzPickle.__init__(
             self, object, max_target_change, joint_noise, object_position_noise, settle_steps,
-            render_mode, width, height, camera_name, default_camera_config,
+            touch_sensors, render_mode, width, height, camera_name, default_camera_config,
         )  # fmt: skip
         self.object_name = object
         self.max_target_change = float(max_target_change)
         self.joint_noise = float(joint_noise)
         self.object_position_noise = float(object_position_noise)
         self.settle_steps = int(settle_steps)
+        self.touch_sensors = bool(touch_sensors)
         if default_camera_config is None:
             default_camera_config = {
                 **DEFAULT_CAMERA_CONFIG,
@@ -207,7 +236,7 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
         # The observation space needs the joint ranges, known once the model is loaded below.
         MujocoEnv.__init__(
             self,
-            _scene_path(object),
+            _scene_path(object, self.touch_sensors),
             FRAME_SKIP,
             observation_space=None,
             render_mode=render_mode,
@@ -241,9 +270,14 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
         joint_range = model.jnt_range[[model.joint(f"robot0:{j}").id for j in HAND_JOINTS]]
         self._obs_low = np.concatenate([joint_range[:, 0] - 0.1, [-self.MAX_JOINT_SPEED] * 24])
         self._obs_high = np.concatenate([joint_range[:, 1] + 0.1, [self.MAX_JOINT_SPEED] * 24])
-        self.observation_space = spaces.Dict(
-            {"observation": spaces.Box(self._obs_low, self._obs_high, (48,), np.float64)}
-        )
+        # (K,) sensordata addresses of the touch sensors (K = 0 without them)
+        touch = touch_sensor_ids(model) if self.touch_sensors else np.zeros(0, int)
+        self._touch_adr = model.sensor_adr[touch]
+        self.touch_sensor_names = tuple(model.sensor(int(i)).name for i in touch)
+        observation = {"observation": spaces.Box(self._obs_low, self._obs_high, (48,), np.float64)}
+        if self.touch_sensors:
+            observation["touch"] = spaces.Box(0.0, self.MAX_TOUCH_FORCE, (len(touch),), np.float64)
+        self.observation_space = spaces.Dict(observation)
         self._init_object = self.init_qpos[self._object_qpos : self._object_qpos + 7].copy()
         self._scale = self.max_target_change
         self._reset_options: dict[str, Any] = {}
@@ -322,7 +356,15 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
     # ------------------------------------------------------------------ internals
     def _get_obs(self) -> dict[str, np.ndarray]:
         obs = np.concatenate([self.data.qpos[:24], self.data.qvel[:24]])
-        return {"observation": np.clip(obs, self._obs_low, self._obs_high, out=obs)}
+        out = {"observation": np.clip(obs, self._obs_low, self._obs_high, out=obs)}
+        if self.touch_sensors:
+            out["touch"] = np.minimum(self._touch_reading(), self.MAX_TOUCH_FORCE)
+        return out
+
+    def _touch_reading(self) -> np.ndarray:
+        """``(K,)`` touch sensor values, N (>= 0; MuJoCo computes them in mj_step's last
+        substep, and in mj_forward at reset)."""
+        return np.maximum(self.data.sensordata[self._touch_adr], 0.0)
 
     def _object_pose(self) -> np.ndarray:
         """True object pose (7,) [qw qx qy qz x y z], world frame."""
@@ -330,12 +372,15 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
         return np.concatenate([q[3:], q[:3]])
 
     def _get_info(self) -> dict[str, Any]:
-        return {
+        info = {
             "object_pose": self._object_pose(),
             "joint_angles": self.data.qpos[:24].copy(),
             "joint_velocities": self.data.qvel[:24].copy(),
             "actuator_targets": self.data.ctrl.copy(),
         }
+        if self.touch_sensors:
+            info["touch"] = self._touch_reading()
+        return info
 
     def _dropped(self) -> bool:
         """The object's centre is more than DROP_HEIGHT below the palm's origin (world z).
