@@ -28,7 +28,12 @@ report's model is evaluated too, as in its Figs. 9-15):
   episodes kept out of the regressor's fit (which the MLP has seen); the regressor predicts its
   precision per reading and the fusion weighs each step by it (``uncertainty=True``,
   ``weighted``), the block's loss and estimate are blind to the cube's 24 self-rotations
-  (``symmetry_group="O"``).
+  (``symmetry_group="O"``);
+* ``frame_regressor_touch`` and ``mlp_fused_touch``: the same two with the regressor also
+  reading the touch sensors' contact flags (``FrameRegressor(touch=True)``), where the pair file
+  holds them (the benchmark collects new files with ``touch_sensors=True``: the same episodes,
+  the sensors do not change the dynamics). Beyond the report, which reads joint angles only: the
+  goals are judged on the estimators without touch, and the touch rows are printed beside them.
 
 Every condition trains for the same number of iterations (50k by default, half the report's
 100k, to keep the run practical on two cores) on the same number of (pair, step) evaluations
@@ -66,6 +71,7 @@ __all__ = [
     "MLP_CONDITIONS",
     "BEST",
     "FUSED",
+    "TOUCH",
     "jobs",
     "run_job",
     "run_jobs",
@@ -88,6 +94,7 @@ MLP_CONDITIONS: dict[str, dict[str, Any]] = {
 }
 BEST = "mlp_palm_unroll_vt"  # the configuration of the data-size curve and the other objects
 FUSED = ("frame_regressor", "mlp_fused")  # fitted in BEST's full-data job
+TOUCH = ("frame_regressor_touch", "mlp_fused_touch")  # the same, reading touch (if stored)
 BASELINES = ("constant", "rigid_grasp", "linear", "poly2", "poly3", "poly4", "poly5")
 
 
@@ -128,9 +135,14 @@ def model_options(name: str, iterations: int) -> dict[str, Any]:
 
 
 def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> list[dict]:
-    """The benchmark's jobs (plain dicts, so they travel to worker processes and Ray)."""
+    """The benchmark's jobs (plain dicts, so they travel to worker processes and Ray); the pair
+    files exist (a file with touch sensors adds the touch conditions)."""
+    from kopt_gym.hand_pairs import PairDataset
+
     out_jobs = []
     for obj, path in data.items():
+        with PairDataset.open(path) as ds:
+            touch = ds.has_touch
         names = list(MLP_CONDITIONS) if obj == "egg" else ["mlp_report", BEST]
         for name in names:
             fused = settings.frame_iterations if name == BEST else 0
@@ -147,7 +159,8 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
                                  train_pairs=None, seed=seed, episodes=settings.episodes,
                                  fused=fused, symmetry_group=group,
                                  frame_uncertainty=bool(fused),
-                                 fused_tuning="validation" if fused else None))  # fmt: skip
+                                 fused_tuning="validation" if fused else None,
+                                 touch=bool(fused) and touch))  # fmt: skip
         if obj == "egg":
             for pairs in settings.sizes:
                 label = f"{BEST}_{size_label(pairs)}"
@@ -186,12 +199,14 @@ def model_files(job: dict) -> dict[str, Path]:
         for it in job["evaluate"]
     }
     if job.get("fused"):
-        files.update({name: Path(job["run"]) / f"{name}.npz" for name in FUSED})
+        names = (*FUSED, *TOUCH) if job.get("touch") else FUSED
+        files.update({name: Path(job["run"]) / f"{name}.npz" for name in names})
     return files
 
 
 def _fit_fused(job: dict, train: np.ndarray) -> None:
-    """The per-frame regressor and the fused estimator on ``train`` rows (see the module)."""
+    """The per-frame regressors and the fused estimators on ``train`` rows (see the module):
+    without touch, and with it where the job says so."""
     from predictors.frame_regressor import FrameRegressor
     from predictors.fused_estimator import SELECTION, FusedEstimator
     from predictors.pose_estimator import load_estimator
@@ -200,18 +215,26 @@ def _fit_fused(job: dict, train: np.ndarray) -> None:
     group, uncertainty = job.get("symmetry_group"), job.get("frame_uncertainty", False)
     tune = _tuning_rows(job) if job.get("fused_tuning") == "validation" else None
     tuned_on = "carved" if tune is None else "tune_rows"
-    frame = FrameRegressor(HAND_OBJECTS[job["object"]].symmetry_axis, group,
-                           iterations=job["fused"], seed=job["seed"], threads=1,
-                           uncertainty=uncertainty)  # fmt: skip
-    if all(files[name].is_file() for name in FUSED):  # kept if made as this job asks
-        cached = FusedEstimator.load(files["mlp_fused"])
-        made = (cached.frame.config(), cached.tuned_on, cached.selection)
-        if made == (frame.config(), tuned_on, SELECTION):
-            return
-    base = load_estimator(_checkpoint(job, job["iterations"]))
-    fused = FusedEstimator(base, frame, seed=job["seed"]).fit(job["data"], train, tune)
-    frame.save(files["frame_regressor"])
-    fused.save(files["mlp_fused"])
+    base = None
+    for touch, (frame_name, fused_name) in ((False, FUSED), (True, TOUCH)):
+        if touch and not job.get("touch"):
+            continue
+        frame = FrameRegressor(HAND_OBJECTS[job["object"]].symmetry_axis, group,
+                               iterations=job["fused"], seed=job["seed"], threads=1,
+                               uncertainty=uncertainty, touch=touch)  # fmt: skip
+        if files[frame_name].is_file() and files[fused_name].is_file():  # kept if made so
+            cached = FusedEstimator.load(files[fused_name])
+            if (cached.frame.config(), cached.tuned_on, cached.selection) == (
+                frame.config(),
+                tuned_on,
+                SELECTION,
+            ):
+                continue
+        if base is None:
+            base = load_estimator(_checkpoint(job, job["iterations"]))
+        fused = FusedEstimator(base, frame, seed=job["seed"]).fit(job["data"], train, tune)
+        frame.save(files[frame_name])
+        fused.save(files[fused_name])
 
 
 def _tuning_rows(job: dict, least: int = 20) -> np.ndarray | None:

@@ -7,9 +7,11 @@ Pipeline (each stage reuses what exists, so a rerun resumes; see predictors/hand
 2. the MLP conditions (the report's one-step model, palm-frame 6-D input with a geodesic loss,
    + noise injection, + unrolled training, + joint velocities and actuator targets), the
    per-frame regressor (the palm-frame pose from the current reading alone) and the last MLP
-   pulled towards it each step (mlp_fused), the data-size curve (0.1 M / 1 M / 10 M pairs) and
-   the baselines (constant, rigid grasp, linear, polynomial 2-5) on the same training rows, as
-   jobs run on --workers processes or Ray actors;
+   pulled towards it each step (mlp_fused), the same two reading the touch sensors too
+   (frame_regressor_touch, mlp_fused_touch; where the pair file holds them: files this script
+   collects do), the data-size curve (0.1 M / 1 M / 10 M pairs) and the baselines (constant,
+   rigid grasp, linear, polynomial 2-5) on the same training rows, as jobs run on --workers
+   processes or Ray actors; the goals are judged without touch (the report's proprioception);
 3. evaluation on held-out episodes, dropped ones counted up to their drop: 100 steps open loop
    from the true first pose and one-step teacher-forced; position (mm), symmetry-aware rotation
    (deg; symmetry axis for egg and pen, full rotation for the block), full rotation (deg) and
@@ -28,6 +30,7 @@ Examples:
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import time
@@ -106,7 +109,7 @@ def _collect(data: dict[str, Path], settings: hb.Settings, args) -> dict[str, di
             summary = collect_hand_pairs(
                 path, pairs=settings.pairs[obj], object_name=obj, seed=args.seed,
                 workers=args.workers, backend="ray" if args.ray else "local",
-                ray_address=None if args.ray in (None, LOCAL) else args.ray,
+                ray_address=None if args.ray in (None, LOCAL) else args.ray, touch_sensors=True,
             )  # fmt: skip
             with atomic_path(summary_path, ".json") as tmp:
                 tmp.write_text(json.dumps(summary, indent=1))
@@ -114,6 +117,10 @@ def _collect(data: dict[str, Path], settings: hb.Settings, args) -> dict[str, di
         with PairDataset.open(path) as ds:
             summaries[obj]["pairs_in_file"] = len(ds)
             summaries[obj]["episodes_in_file"] = len(ds.episodes)
+            summaries[obj]["touch"] = ds.has_touch
+        if not summaries[obj]["touch"]:
+            print(f"{path} holds no touch sensors: the touch rows are skipped (a file collected "
+                  "with scripts/collect_hand.py --touch has them)", flush=True)  # fmt: skip
     return summaries
 
 
@@ -221,7 +228,8 @@ def main(argv: list[str] | None = None) -> dict:
         meta[job["object"]] = {"episodes": result["episodes"], "dropped": result["dropped"]}
 
     def ours(models: dict) -> str:
-        """The best of our estimators (MLP conditions and the fused one) by position at 100."""
+        """The best of our estimators (MLP conditions and the fused one) by position at 100;
+        from the hand's proprioception, as the report (the touch rows are printed beside)."""
         finals = [n for n in models if n in (*hb.MLP_CONDITIONS, "mlp_fused")]
         return min(finals, key=lambda n: models[n]["pos_mm"]["100"]["median"])
 
@@ -231,7 +239,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     def ordered(models: dict) -> dict:
         """The report's model first, then the conditions in order, sizes, baselines."""
-        order = [*hb.MLP_CONDITIONS, *hb.FUSED, *hb.BASELINES]
+        order = [*hb.MLP_CONDITIONS, *hb.FUSED, *hb.TOUCH, *hb.BASELINES]
 
         def key(name: str) -> tuple:
             base = name.split("@")[0]
@@ -304,12 +312,15 @@ def main(argv: list[str] | None = None) -> dict:
                      ("mlp_palm_unroll_vt", "mlp_palm_unroll")):  # fmt: skip
             tests[f"{a} vs {b}"] = paired_test(egg[a]["pos_mm"]["100"]["values"],
                                                egg[b]["pos_mm"]["100"]["values"])  # fmt: skip
-    for obj in args.objects:  # the fused estimate against its base
-        for metric in ("pos_mm", "rot_sym_deg"):
-            key = ("" if obj == "egg" else f"{obj}: ") + f"mlp_fused vs {hb.BEST}"
+    for obj in args.objects:  # the fused estimate against its base, with touch against without
+        pairs = [("mlp_fused", hb.BEST)]
+        if "mlp_fused_touch" in results[obj]:
+            pairs.append(("mlp_fused_touch", "mlp_fused"))
+        for (a, b), metric in itertools.product(pairs, ("pos_mm", "rot_sym_deg")):
+            key = ("" if obj == "egg" else f"{obj}: ") + f"{a} vs {b}"
             key += "" if metric == "pos_mm" else " (rot_sym deg)"
-            tests[key] = paired_test(results[obj]["mlp_fused"][metric]["100"]["values"],
-                                     results[obj][hb.BEST][metric]["100"]["values"])  # fmt: skip
+            tests[key] = paired_test(results[obj][a][metric]["100"]["values"],
+                                     results[obj][b][metric]["100"]["values"])  # fmt: skip
     print("\n### paired tests (egg unless named, position at t=100 unless said, Wilcoxon "
           "signed-rank)\n")  # fmt: skip
     for k, v in tests.items():

@@ -25,8 +25,11 @@ def test_cli_collects_trains_evaluates_and_writes_the_documented_json(tmp_path, 
     ])  # fmt: skip
     saved = json.loads((tmp_path / "out.json").read_text())
     models = saved["models"]
-    # the 8k-pair size is more than the data: skipped
-    assert set(models) == {*hb.MLP_CONDITIONS, *hb.FUSED, *hb.BASELINES}
+    # the 8k-pair size is more than the data: skipped; the file it collected holds touch
+    assert set(models) == {*hb.MLP_CONDITIONS, *hb.FUSED, *hb.TOUCH, *hb.BASELINES}
+    assert saved["collection"]["egg"]["touch"] is True
+    assert "mlp_fused_touch vs mlp_fused (rot_sym deg)" in saved["paired_tests"]
+    assert saved["best"] not in hb.TOUCH  # goals are judged on proprioception alone
     gains = saved["fused_gains"]["egg"]
     assert len(gains) == 2 and all(0 <= g <= 1 for g in gains)
     assert f"mlp_fused vs {hb.BEST} (rot_sym deg)" in saved["paired_tests"]
@@ -49,9 +52,13 @@ def test_cli_collects_trains_evaluates_and_writes_the_documented_json(tmp_path, 
 def test_cli_runs_without_the_egg_and_gives_the_block_its_symmetry_group(tmp_path, capsys):
     import bench_track
 
+    from kopt_gym.hand_collection import collect_hand_pairs
     from predictors import hand_benchmark as hb
     from predictors.frame_regressor import FrameRegressor
 
+    # a pair file made before touch sensing (or without it): the touch rows are skipped
+    collect_hand_pairs(tmp_path / "quick" / "data" / "pairs_block.h5", pairs=1500,
+                       object_name="block", workers=1, progress=False)  # fmt: skip
     report = bench_track.main([
         "--quick", "--objects", "block", "--pairs", "block=1500", "--iterations", "20",
         "--scaling", "0", "--workers", "1", "--out", str(tmp_path),
@@ -67,3 +74,4 @@ def test_cli_runs_without_the_egg_and_gives_the_block_its_symmetry_group(tmp_pat
     assert frame.symmetry_group == "O" and frame.symmetry_axis is None and frame.uncertainty
     out = capsys.readouterr().out
     assert "## Goals" in out and "### data-size curve" not in out
+    assert "holds no touch sensors: the touch rows are skipped" in out
