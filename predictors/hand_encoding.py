@@ -31,11 +31,12 @@ The tracked *state* is the object pose in the chosen frame; :meth:`Encoding.stat
 frame, where no world conversion is needed between steps.
 
 ``extras`` (optional inputs the env gives besides joint angles): ``"velocities"`` (joint
-velocities at t-1 and t, rad/s) and ``"targets"`` (the 20 actuator targets in force during the
-step, rad).
+velocities at t-1 and t, rad/s), ``"targets"`` (the 20 actuator targets in force during the
+step, rad) and ``"touch"`` (which of the 97 touch zones feel a force at t: 1 or 0; an env made
+with ``touch_sensors=True``, pairs collected with ``--touch``).
 
 Feature layout ``(..., feature_dim)``: joint change (24), previous joints (24), previous object
-pose (7 or 9), then the extras (velocities, targets).
+pose (7 or 9), then the extras (velocities, targets, touch).
 """
 
 from __future__ import annotations
@@ -45,14 +46,14 @@ from typing import Any
 
 from kopt_gym import quaternion as Q
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.hand_pairs import N_ACTUATORS, N_JOINTS
+from kopt_gym.hand_pairs import N_ACTUATORS, N_JOINTS, N_TOUCH
 
 __all__ = ["Encoding", "INPUTS", "UPDATES", "EXTRAS"]
 
 INPUTS = ("world", "palm")
 UPDATES = ("add", "se3", "rotvec")
-EXTRAS = ("velocities", "targets")
-_EXTRA_DIM = {"velocities": 2 * N_JOINTS, "targets": N_ACTUATORS}
+EXTRAS = ("velocities", "targets", "touch")
+_EXTRA_DIM = {"velocities": 2 * N_JOINTS, "targets": N_ACTUATORS, "touch": N_TOUCH}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,6 +110,8 @@ class Encoding:
             out += ("velocities_prev", "velocities")
         if "targets" in self.extras:
             out += ("targets",)
+        if "touch" in self.extras:
+            out += ("touch",)
         return out
 
     def as_dict(self) -> dict[str, Any]:
@@ -142,6 +145,8 @@ class Encoding:
             parts += [pairs["velocities_prev"], pairs["velocities"]]
         if "targets" in self.extras:
             parts.append(pairs["targets"])
+        if "touch" in self.extras:
+            parts.append((pairs["touch"] > 0) * 1.0)  # contact flags (numpy or torch)
         return xp.concatenate(parts, axis=-1)
 
     def targets(self, state_prev, state):

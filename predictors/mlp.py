@@ -197,6 +197,11 @@ class _Source:
             missing = [k for k in (*fields, "episode", "step") if k not in data]
             n_all = len(data["joints"]) if "joints" in data else 0
             self.block_rows = _DEFAULT_BLOCK_ROWS
+        if missing == ["touch"]:
+            raise InvalidArgumentError(
+                "data lacks touch, which extras=('touch', ...) reads; collect pairs with "
+                "scripts/collect_hand.py --touch (or drop 'touch' from extras)"
+            )
         if missing:
             raise InvalidArgumentError(
                 f"data lacks {missing}; pass a PairDataset (format 2 has joint velocities and "
@@ -788,6 +793,9 @@ class MLPPredictor(InHandEstimator):
             i += 48
         if "targets" in enc.extras:
             buf[i : i + 20] = reading.targets
+            i += 20
+        if "touch" in enc.extras:
+            buf[i : i + 97] = np.asarray(reading.touch) > 0
         delta = self._forward(buf[None])[0]
         nxt = np.empty(7)
         if enc.update == "rotvec":

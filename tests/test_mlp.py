@@ -334,6 +334,33 @@ def test_one_hand_path_equals_the_batched_path(which, request, pairs, split):
     np.testing.assert_allclose(one[0], single[1], atol=1e-9)
 
 
+def test_touch_as_an_input_on_both_paths_and_a_clear_error_without_it():
+    """extras with "touch" (contact flags of the 97 zones): the one-hand path builds the same
+    features as the batched one; data without touch says how to get it."""
+    d = synthetic_pairs(n_episodes=6, steps=30, seed=4)
+    rng = np.random.default_rng(5)
+    d["touch"] = rng.exponential(1.0, (len(d["joints"]), 97)) * (
+        rng.random((len(d["joints"]), 97)) < 0.2
+    )
+    extras = ("velocities", "targets", "touch")
+    model = MLPPredictor(inputs="palm", update="rotvec", extras=extras, **SMALL).fit(
+        d, iterations=40
+    )
+    assert model.requires == extras and model.encoding.feature_dim == 57 + 48 + 20 + 97
+    objects, hands = _episode(steps=12)
+    hands = hands._replace(touch=rng.exponential(1.0, (13, 97)) * (rng.random((13, 97)) < 0.2))
+    single = model.track(objects[0], hands)
+    batched = model.track(np.stack([objects[0]] * 2), hands.map(lambda a: np.stack([a] * 2)))
+    np.testing.assert_allclose(batched[1], single, atol=1e-9)
+    # the flags, not the force: a harder press in the same zones gives the same track
+    pressed = model.track(objects[0], hands._replace(touch=hands.touch * 3.0))
+    np.testing.assert_array_equal(pressed, single)
+    with pytest.raises(InvalidArgumentError, match="touch_sensors=True"):
+        model.track(objects[0], hands._replace(touch=None))
+    with pytest.raises(InvalidArgumentError, match="--touch"):
+        MLPPredictor(extras=extras, **SMALL).fit({k: v for k, v in d.items() if k != "touch"})
+
+
 def test_wrong_inputs_and_not_fitted(trained, trained_palm):
     z24, z7 = np.zeros((3, 24)), np.tile([1.0, 0, 0, 0, 0, 0, 0], (3, 1))
     with pytest.raises(InvalidArgumentError, match=r"joints has shape \(3, 23\)"):
