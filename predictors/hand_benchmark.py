@@ -29,11 +29,12 @@ report's model is evaluated too, as in its Figs. 9-15):
   precision per reading and the fusion weighs each step by it (``uncertainty=True``,
   ``weighted``), the block's loss and estimate are blind to the cube's 24 self-rotations
   (``symmetry_group="O"``);
-* ``frame_regressor_touch`` and ``mlp_fused_touch``: the same two with the regressor also
-  reading the touch sensors' contact flags (``FrameRegressor(touch=True)``), where the pair file
-  holds them (the benchmark collects new files with ``touch_sensors=True``: the same episodes,
-  the sensors do not change the dynamics). Beyond the report, which reads joint angles only: the
-  goals are judged on the estimators without touch, and the touch rows are printed beside them.
+* ``mlp_palm_unroll_vt_touch``, ``frame_regressor_touch`` and ``mlp_fused_touch``: the same
+  three reading the touch sensors' contact flags too (``extras`` with ``"touch"``,
+  ``FrameRegressor(touch=True)``), in a job of their own, where the pair file holds them (the
+  benchmark collects new files with ``touch_sensors=True``: the same episodes, the sensors do
+  not change the dynamics). Beyond the report, which reads joint angles only: the goals are
+  judged on the estimators without touch, and the touch rows are printed beside them.
 
 Every condition trains for the same number of iterations (50k by default, half the report's
 100k, to keep the run practical on two cores) on the same number of (pair, step) evaluations
@@ -72,6 +73,7 @@ __all__ = [
     "BEST",
     "FUSED",
     "TOUCH",
+    "TOUCH_MLP",
     "jobs",
     "run_job",
     "run_jobs",
@@ -94,7 +96,8 @@ MLP_CONDITIONS: dict[str, dict[str, Any]] = {
 }
 BEST = "mlp_palm_unroll_vt"  # the configuration of the data-size curve and the other objects
 FUSED = ("frame_regressor", "mlp_fused")  # fitted in BEST's full-data job
-TOUCH = ("frame_regressor_touch", "mlp_fused_touch")  # the same, reading touch (if stored)
+TOUCH_MLP = f"{BEST}_touch"  # BEST reading touch too (where the pair file holds it)
+TOUCH = ("frame_regressor_touch", "mlp_fused_touch")  # fitted in TOUCH_MLP's job
 BASELINES = ("constant", "rigid_grasp", "linear", "poly2", "poly3", "poly4", "poly5")
 
 
@@ -128,6 +131,8 @@ def size_label(pairs: int) -> str:
 
 def model_options(name: str, iterations: int) -> dict[str, Any]:
     """MLPPredictor options of a condition trained for ``iterations``."""
+    if name == TOUCH_MLP:
+        return dict(model_options(BEST, iterations), extras=("velocities", "targets", "touch"))
     options = dict(MLP_CONDITIONS[name])
     if options.get("unroll", 1) > 1:
         options["unroll_from"] = int(round(iterations * (1 - UNROLL_SHARE)))
@@ -144,23 +149,23 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
         with PairDataset.open(path) as ds:
             touch = ds.has_touch
         names = list(MLP_CONDITIONS) if obj == "egg" else ["mlp_report", BEST]
-        for name in names:
-            fused = settings.frame_iterations if name == BEST else 0
+        for name in names + ([TOUCH_MLP] if touch else []):
+            fused = settings.frame_iterations if name in (BEST, TOUCH_MLP) else 0
             # the regressor's symmetry group and precision are in the job, so a cached run
             # without them is redone
             group = HAND_OBJECTS[obj].symmetry_group if fused else None
             evaluate = [settings.iterations]
             if name == "mlp_report":
                 evaluate.insert(0, settings.early)
-            out_jobs.append(dict(kind="mlp", object=obj, name=name, data=str(path),
-                                 run=str(out / obj / name),
-                                 model=model_options(name, settings.iterations),
-                                 iterations=settings.iterations, evaluate=evaluate,
-                                 train_pairs=None, seed=seed, episodes=settings.episodes,
-                                 fused=fused, symmetry_group=group,
-                                 frame_uncertainty=bool(fused),
-                                 fused_tuning="validation" if fused else None,
-                                 touch=bool(fused) and touch))  # fmt: skip
+            job = dict(kind="mlp", object=obj, name=name, data=str(path),
+                       run=str(out / obj / name), model=model_options(name, settings.iterations),
+                       iterations=settings.iterations, evaluate=evaluate, train_pairs=None,
+                       seed=seed, episodes=settings.episodes, fused=fused, symmetry_group=group,
+                       frame_uncertainty=bool(fused),
+                       fused_tuning="validation" if fused else None)  # fmt: skip
+            if name == TOUCH_MLP:
+                job["touch"] = True
+            out_jobs.append(job)
         if obj == "egg":
             for pairs in settings.sizes:
                 label = f"{BEST}_{size_label(pairs)}"
@@ -199,14 +204,14 @@ def model_files(job: dict) -> dict[str, Path]:
         for it in job["evaluate"]
     }
     if job.get("fused"):
-        names = (*FUSED, *TOUCH) if job.get("touch") else FUSED
+        names = TOUCH if job.get("touch") else FUSED
         files.update({name: Path(job["run"]) / f"{name}.npz" for name in names})
     return files
 
 
 def _fit_fused(job: dict, train: np.ndarray) -> None:
-    """The per-frame regressors and the fused estimators on ``train`` rows (see the module):
-    without touch, and with it where the job says so."""
+    """The per-frame regressor and the fused estimator on ``train`` rows (see the module), both
+    reading touch in the touch job."""
     from predictors.frame_regressor import FrameRegressor
     from predictors.fused_estimator import SELECTION, FusedEstimator
     from predictors.pose_estimator import load_estimator
@@ -215,26 +220,20 @@ def _fit_fused(job: dict, train: np.ndarray) -> None:
     group, uncertainty = job.get("symmetry_group"), job.get("frame_uncertainty", False)
     tune = _tuning_rows(job) if job.get("fused_tuning") == "validation" else None
     tuned_on = "carved" if tune is None else "tune_rows"
-    base = None
-    for touch, (frame_name, fused_name) in ((False, FUSED), (True, TOUCH)):
-        if touch and not job.get("touch"):
-            continue
-        frame = FrameRegressor(HAND_OBJECTS[job["object"]].symmetry_axis, group,
-                               iterations=job["fused"], seed=job["seed"], threads=1,
-                               uncertainty=uncertainty, touch=touch)  # fmt: skip
-        if files[frame_name].is_file() and files[fused_name].is_file():  # kept if made so
-            cached = FusedEstimator.load(files[fused_name])
-            if (cached.frame.config(), cached.tuned_on, cached.selection) == (
-                frame.config(),
-                tuned_on,
-                SELECTION,
-            ):
-                continue
-        if base is None:
-            base = load_estimator(_checkpoint(job, job["iterations"]))
-        fused = FusedEstimator(base, frame, seed=job["seed"]).fit(job["data"], train, tune)
-        frame.save(files[frame_name])
-        fused.save(files[fused_name])
+    touch = bool(job.get("touch"))
+    frame_name, fused_name = TOUCH if touch else FUSED
+    frame = FrameRegressor(HAND_OBJECTS[job["object"]].symmetry_axis, group,
+                           iterations=job["fused"], seed=job["seed"], threads=1,
+                           uncertainty=uncertainty, touch=touch)  # fmt: skip
+    if files[frame_name].is_file() and files[fused_name].is_file():  # kept if made as asked
+        cached = FusedEstimator.load(files[fused_name])
+        made = (cached.frame.config(), cached.tuned_on, cached.selection)
+        if made == (frame.config(), tuned_on, SELECTION):
+            return
+    base = load_estimator(_checkpoint(job, job["iterations"]))
+    fused = FusedEstimator(base, frame, seed=job["seed"]).fit(job["data"], train, tune)
+    frame.save(files[frame_name])
+    fused.save(files[fused_name])
 
 
 def _tuning_rows(job: dict, least: int = 20) -> np.ndarray | None:

@@ -7,11 +7,12 @@ Pipeline (each stage reuses what exists, so a rerun resumes; see predictors/hand
 2. the MLP conditions (the report's one-step model, palm-frame 6-D input with a geodesic loss,
    + noise injection, + unrolled training, + joint velocities and actuator targets), the
    per-frame regressor (the palm-frame pose from the current reading alone) and the last MLP
-   pulled towards it each step (mlp_fused), the same two reading the touch sensors too
-   (frame_regressor_touch, mlp_fused_touch; where the pair file holds them: files this script
-   collects do), the data-size curve (0.1 M / 1 M / 10 M pairs) and the baselines (constant,
-   rigid grasp, linear, polynomial 2-5) on the same training rows, as jobs run on --workers
-   processes or Ray actors; the goals are judged without touch (the report's proprioception);
+   pulled towards it each step (mlp_fused), the same three reading the touch sensors too
+   (mlp_palm_unroll_vt_touch, frame_regressor_touch, mlp_fused_touch; where the pair file holds
+   them: files this script collects do), the data-size curve (0.1 M / 1 M / 10 M pairs) and
+   the baselines (constant, rigid grasp, linear, polynomial 2-5) on the same training rows, as
+   jobs run on --workers processes or Ray actors; the goals are judged without touch (the
+   report's proprioception);
 3. evaluation on held-out episodes, dropped ones counted up to their drop: 100 steps open loop
    from the true first pose and one-step teacher-forced; position (mm), symmetry-aware rotation
    (deg; symmetry axis for egg and pen, full rotation for the block), full rotation (deg) and
@@ -239,7 +240,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     def ordered(models: dict) -> dict:
         """The report's model first, then the conditions in order, sizes, baselines."""
-        order = [*hb.MLP_CONDITIONS, *hb.FUSED, *hb.TOUCH, *hb.BASELINES]
+        order = [*hb.MLP_CONDITIONS, *hb.FUSED, hb.TOUCH_MLP, *hb.TOUCH, *hb.BASELINES]
 
         def key(name: str) -> tuple:
             base = name.split("@")[0]
@@ -315,7 +316,7 @@ def main(argv: list[str] | None = None) -> dict:
     for obj in args.objects:  # the fused estimate against its base, with touch against without
         pairs = [("mlp_fused", hb.BEST)]
         if "mlp_fused_touch" in results[obj]:
-            pairs.append(("mlp_fused_touch", "mlp_fused"))
+            pairs += [(hb.TOUCH_MLP, hb.BEST), ("mlp_fused_touch", "mlp_fused")]
         for (a, b), metric in itertools.product(pairs, ("pos_mm", "rot_sym_deg")):
             key = ("" if obj == "egg" else f"{obj}: ") + f"{a} vs {b}"
             key += "" if metric == "pos_mm" else " (rot_sym deg)"
@@ -331,6 +332,10 @@ def main(argv: list[str] | None = None) -> dict:
     print("fused gains (position, rotation per step; chosen on): " + ", ".join(
         f"{obj} {g} ({where.get(results[obj]['mlp_fused'].get('tuned_on'), '?')})"
         for obj, g in gains.items()))  # fmt: skip
+    touch_gains = {obj: results[obj]["mlp_fused_touch"].get("gains") for obj in args.objects
+                   if "mlp_fused_touch" in results[obj]}  # fmt: skip
+    if touch_gains:
+        print("fused gains with touch: " + ", ".join(f"{o} {g}" for o, g in touch_gains.items()))
 
     # goals
     goals = []
@@ -388,6 +393,7 @@ def main(argv: list[str] | None = None) -> dict:
         "data_size": {str(k): v for k, v in size_rows.items()},
         "paired_tests": tests,
         "fused_gains": gains,
+        "fused_touch_gains": touch_gains,
         "collection": collection,
         "scaling": scaling,
         "settings": hb.dataclasses.asdict(settings),

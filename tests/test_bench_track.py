@@ -26,10 +26,12 @@ def test_cli_collects_trains_evaluates_and_writes_the_documented_json(tmp_path, 
     saved = json.loads((tmp_path / "out.json").read_text())
     models = saved["models"]
     # the 8k-pair size is more than the data: skipped; the file it collected holds touch
-    assert set(models) == {*hb.MLP_CONDITIONS, *hb.FUSED, *hb.TOUCH, *hb.BASELINES}
+    assert set(models) == {*hb.MLP_CONDITIONS, *hb.FUSED, hb.TOUCH_MLP, *hb.TOUCH, *hb.BASELINES}
     assert saved["collection"]["egg"]["touch"] is True
     assert "mlp_fused_touch vs mlp_fused (rot_sym deg)" in saved["paired_tests"]
+    assert f"{hb.TOUCH_MLP} vs {hb.BEST}" in saved["paired_tests"]
     assert saved["best"] not in hb.TOUCH  # goals are judged on proprioception alone
+    assert len(saved["fused_touch_gains"]["egg"]) == 2
     gains = saved["fused_gains"]["egg"]
     assert len(gains) == 2 and all(0 <= g <= 1 for g in gains)
     assert f"mlp_fused vs {hb.BEST} (rot_sym deg)" in saved["paired_tests"]
