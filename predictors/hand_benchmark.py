@@ -114,6 +114,7 @@ class Settings:
     frame_iterations: int = 20_000  # the per-frame regressor's Adam steps (1024 rows each)
     latency_calls: int = 1000
     latency_repeats: int = 7
+    touch_objects: tuple[str, ...] = ("egg", "block", "pen")  # the touch job's objects
 
 
 DEFAULT = Settings(pairs={"egg": 10_000_000, "block": 1_000_000, "pen": 1_000_000},
@@ -121,7 +122,8 @@ DEFAULT = Settings(pairs={"egg": 10_000_000, "block": 1_000_000, "pen": 1_000_00
                    scaling_pairs=20_000)  # fmt: skip
 QUICK = Settings(pairs={"egg": 20_000, "block": 8_000, "pen": 8_000}, iterations=600,
                  early=200, episodes=30, sizes=(8_000,), scaling_pairs=1_500,
-                 frame_iterations=300, latency_calls=300, latency_repeats=3)  # fmt: skip
+                 frame_iterations=300, latency_calls=300, latency_repeats=3,
+                 touch_objects=("egg",))  # fmt: skip
 
 
 def size_label(pairs: int) -> str:
@@ -147,7 +149,7 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
     out_jobs = []
     for obj, path in data.items():
         with PairDataset.open(path) as ds:
-            touch = ds.has_touch
+            touch = ds.has_touch and obj in settings.touch_objects
         names = list(MLP_CONDITIONS) if obj == "egg" else ["mlp_report", BEST]
         for name in names + ([TOUCH_MLP] if touch else []):
             fused = settings.frame_iterations if name in (BEST, TOUCH_MLP) else 0
