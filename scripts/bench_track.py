@@ -65,7 +65,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="folder with pairs_<object>.h5 (default OUT/data; missing files are "
                    "collected)")  # fmt: skip
     p.add_argument("--objects", nargs="+", default=["egg", "block", "pen"])
-    p.add_argument("--seed", type=int, default=0, help="collection, split, training seed")
+    p.add_argument("--seed", type=int, default=0,
+                   help="collection (of missing files), split, training seed")  # fmt: skip
     p.add_argument("--quick", action="store_true", help="small data and iterations (~3 min)")
     p.add_argument("--iterations", type=int, default=None, help="override the iterations")
     p.add_argument("--workers", type=int, default=2, help="jobs run side by side")
@@ -119,6 +120,11 @@ def _collect(data: dict[str, Path], settings: hb.Settings, args) -> dict[str, di
             summaries[obj]["pairs_in_file"] = len(ds)
             summaries[obj]["episodes_in_file"] = len(ds.episodes)
             summaries[obj]["touch"] = ds.has_touch
+            summaries[obj]["collection_seed"] = int(ds.metadata.seed)
+        if summaries[obj]["collection_seed"] != args.seed:
+            print(f"{path} was collected with seed {summaries[obj]['collection_seed']}: --seed "
+                  f"{args.seed} sets the split and training only (pass --data-dir for data "
+                  "of this seed)", flush=True)  # fmt: skip
         if not summaries[obj]["touch"]:
             print(f"{path} holds no touch sensors: the touch rows are skipped (a file collected "
                   "with scripts/collect_hand.py --touch has them)", flush=True)  # fmt: skip

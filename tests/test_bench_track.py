@@ -28,6 +28,7 @@ def test_cli_collects_trains_evaluates_and_writes_the_documented_json(tmp_path, 
     # the 8k-pair size is more than the data: skipped; the file it collected holds touch
     assert set(models) == {*hb.MLP_CONDITIONS, *hb.FUSED, hb.TOUCH_MLP, *hb.TOUCH, *hb.BASELINES}
     assert saved["collection"]["egg"]["touch"] is True
+    assert saved["collection"]["egg"]["collection_seed"] == 0
     assert "mlp_fused_touch vs mlp_fused (rot_sym deg)" in saved["paired_tests"]
     assert f"{hb.TOUCH_MLP} vs {hb.BEST}" in saved["paired_tests"]
     assert saved["best"] not in hb.TOUCH  # goals are judged on proprioception alone
