@@ -48,6 +48,7 @@ from kopt_gym.errors import DatasetError, InvalidArgumentError
 from kopt_gym.hand_kinematics import PalmKinematics, shadow_palm
 from kopt_gym.hand_pairs import PairDataset
 from predictors.checkpoint import load_checkpoint, save_checkpoint
+from predictors.hand_encoding import contact_flags
 from predictors.pose_estimator import HandReading, InHandEstimator
 
 __all__ = [
@@ -257,7 +258,7 @@ class FrameRegressor(InHandEstimator):
         with the touch sensors' contact flags (1 where a zone feels a force, else 0)."""
         parts = [reading.joints, reading.velocities, reading.targets]
         if self.touch:
-            parts.append((reading.touch > 0).astype(np.float64))
+            parts.append(contact_flags(reading.touch))
         return np.concatenate(parts, axis=-1)
 
     def _read(self, data: Any, rows: np.ndarray | None) -> dict[str, np.ndarray]:

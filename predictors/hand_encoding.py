@@ -48,12 +48,18 @@ from kopt_gym import quaternion as Q
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.hand_pairs import N_ACTUATORS, N_JOINTS, N_TOUCH
 
-__all__ = ["Encoding", "INPUTS", "UPDATES", "EXTRAS"]
+__all__ = ["Encoding", "INPUTS", "UPDATES", "EXTRAS", "contact_flags"]
 
 INPUTS = ("world", "palm")
 UPDATES = ("add", "se3", "rotvec")
 EXTRAS = ("velocities", "targets", "touch")
 _EXTRA_DIM = {"velocities": 2 * N_JOINTS, "targets": N_ACTUATORS, "touch": N_TOUCH}
+
+
+def contact_flags(touch):
+    """The touch input of every estimator: 1 where a zone feels a force, else 0, ``(..., 97)``
+    (numpy or torch, the input's type; NaN reads as 0)."""
+    return (touch > 0) * 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,7 +152,7 @@ class Encoding:
         if "targets" in self.extras:
             parts.append(pairs["targets"])
         if "touch" in self.extras:
-            parts.append((pairs["touch"] > 0) * 1.0)  # contact flags (numpy or torch)
+            parts.append(contact_flags(pairs["touch"]))
         return xp.concatenate(parts, axis=-1)
 
     def targets(self, state_prev, state):

@@ -66,13 +66,14 @@ from kopt_gym.hand_kinematics import PalmKinematics, shadow_palm
 from kopt_gym.hand_pairs import (
     BASE_FIELDS,
     N_JOINTS,
+    N_TOUCH,
     PairDataset,
     sequence_batches,
     sequence_starts,
 )
 from kopt_gym.io import atomic_path
 from predictors.checkpoint import check_header
-from predictors.hand_encoding import Encoding
+from predictors.hand_encoding import Encoding, contact_flags
 from predictors.pose_estimator import HandReading, InHandEstimator
 
 __all__ = [
@@ -795,7 +796,7 @@ class MLPPredictor(InHandEstimator):
             buf[i : i + 20] = reading.targets
             i += 20
         if "touch" in enc.extras:
-            buf[i : i + 97] = np.asarray(reading.touch) > 0
+            buf[i : i + N_TOUCH] = contact_flags(np.asarray(reading.touch))
         delta = self._forward(buf[None])[0]
         nxt = np.empty(7)
         if enc.update == "rotvec":
