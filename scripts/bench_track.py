@@ -385,6 +385,34 @@ def main(argv: list[str] | None = None) -> dict:
     for text, met, det in goals:
         print(f"- [{'met' if met else 'NOT met'}] {text}: {det}")
 
+    # the same comparisons for the estimator reading touch too (beyond the report's
+    # proprioception, so not the goals): the fused touch estimate where the file holds touch
+    touch_goals = []
+    touched = [obj for obj in args.objects if "mlp_fused_touch" in results[obj]]
+    for obj in touched:
+        m = results[obj]["mlp_fused_touch"]
+        if obj == "egg":
+            for metric, unit in (("pos_mm", "mm"), ("rot_sym_deg", "deg")):
+                v = m[metric]["100"]["median"]
+                touch_goals.append((f"egg: mlp_fused_touch {metric} at t=100 <= {G[metric]} "
+                                    f"{unit}", v <= G[metric], f"{v:.1f} {unit}"))  # fmt: skip
+        for metric, unit, what in (("pos_mm", "mm", "position"),
+                                   ("rot_sym_deg", "deg", "symmetry-aware rotation")):  # fmt: skip
+            rival = best_baseline(obj, metric)
+            mine_v = m[metric]["100"]["median"]
+            rival_v = results[obj][rival][metric]["100"]["median"]
+            touch_goals.append((f"{obj}: mlp_fused_touch beats every baseline in {what} at "
+                                f"t=100 (best baseline {rival})", mine_v < rival_v,
+                                f"{mine_v:.1f} vs {rival_v:.1f} {unit}"))  # fmt: skip
+    if "mlp_fused_touch" in latency_ms:
+        lat_t = latency_ms["mlp_fused_touch"]["median"]
+        touch_goals.append((f"mlp_fused_touch: <= {G['latency_ms']} ms per estimate at batch 1",
+                            lat_t <= G["latency_ms"], f"{lat_t:.3f} ms"))  # fmt: skip
+    if touch_goals:
+        print("\n### The same with touch (beyond the report's proprioception; not the goals)\n")
+        for text, met, det in touch_goals:
+            print(f"- [{'met' if met else 'NOT met'}] {text}: {det}")
+
     wall = time.perf_counter() - wall
     report.update({
         "env_step_ms": env_ms["median"],
@@ -393,6 +421,7 @@ def main(argv: list[str] | None = None) -> dict:
         "batched_ms_per_hand": batched,
         "best": best,
         "goals": [{"goal": t, "met": bool(m), "detail": d} for t, m, d in goals],
+        "touch_goals": [{"goal": t, "met": bool(m), "detail": d} for t, m, d in touch_goals],
         "episodes": meta[ref]["episodes"],
         "pairs": ref_pairs,
         "iterations": [settings.early, settings.iterations],

@@ -33,6 +33,10 @@ def test_cli_collects_trains_evaluates_and_writes_the_documented_json(tmp_path, 
     assert f"{hb.TOUCH_MLP} vs {hb.BEST}" in saved["paired_tests"]
     assert saved["best"] not in hb.TOUCH  # goals are judged on proprioception alone
     assert len(saved["fused_touch_gains"]["egg"]) == 2
+    # touch is compared with the baselines beside the goals, never in them
+    touch_lines = [g["goal"] for g in saved["touch_goals"]]
+    assert all("mlp_fused_touch" in t for t in touch_lines) and len(touch_lines) == 5
+    assert not any("touch" in g["goal"] for g in saved["goals"])
     gains = saved["fused_gains"]["egg"]
     assert len(gains) == 2 and all(0 <= g <= 1 for g in gains)
     assert f"mlp_fused vs {hb.BEST} (rot_sym deg)" in saved["paired_tests"]
