@@ -356,17 +356,22 @@ def main(argv: list[str] | None = None) -> dict:
              f"{b['rot_sym_deg']['100']['median']:.1f} deg (full rotation "
              f"{b['rot_deg']['100']['median']:.1f} deg)"),
         ]  # fmt: skip
-    for obj in args.objects:  # our best by position, against the best baseline in each metric
-        mine = ours(results[obj])
-        m = results[obj][mine]
+
+    def beats_baselines(obj: str, mine: str) -> list[tuple[str, bool, str]]:
+        """Goal lines: ``mine`` against the best baseline in position and in rotation."""
+        lines = []
         for metric, unit, what in (("pos_mm", "mm", "position"),
                                    ("rot_sym_deg", "deg", "symmetry-aware rotation")):  # fmt: skip
             rival = best_baseline(obj, metric)
-            mine_v = m[metric]["100"]["median"]
+            mine_v = results[obj][mine][metric]["100"]["median"]
             rival_v = results[obj][rival][metric]["100"]["median"]
-            goals.append((f"{obj}: {mine} beats every baseline in {what} at t=100 (best baseline "
+            lines.append((f"{obj}: {mine} beats every baseline in {what} at t=100 (best baseline "
                           f"{rival})", mine_v < rival_v,
                           f"{mine_v:.1f} vs {rival_v:.1f} {unit}"))  # fmt: skip
+        return lines
+
+    for obj in args.objects:  # our best by position, against the best baseline in each metric
+        goals += beats_baselines(obj, ours(results[obj]))
     lat = latency_ms[best]["median"]
     goals.append((f"{best}: <= {G['latency_ms']} ms per estimate at batch 1 on one CPU thread",
                   lat <= G["latency_ms"], f"{lat:.3f} ms, env step {env_ms['median']:.3f} ms "
@@ -390,20 +395,12 @@ def main(argv: list[str] | None = None) -> dict:
     touch_goals = []
     touched = [obj for obj in args.objects if "mlp_fused_touch" in results[obj]]
     for obj in touched:
-        m = results[obj]["mlp_fused_touch"]
         if obj == "egg":
             for metric, unit in (("pos_mm", "mm"), ("rot_sym_deg", "deg")):
-                v = m[metric]["100"]["median"]
+                v = results[obj]["mlp_fused_touch"][metric]["100"]["median"]
                 touch_goals.append((f"egg: mlp_fused_touch {metric} at t=100 <= {G[metric]} "
                                     f"{unit}", v <= G[metric], f"{v:.1f} {unit}"))  # fmt: skip
-        for metric, unit, what in (("pos_mm", "mm", "position"),
-                                   ("rot_sym_deg", "deg", "symmetry-aware rotation")):  # fmt: skip
-            rival = best_baseline(obj, metric)
-            mine_v = m[metric]["100"]["median"]
-            rival_v = results[obj][rival][metric]["100"]["median"]
-            touch_goals.append((f"{obj}: mlp_fused_touch beats every baseline in {what} at "
-                                f"t=100 (best baseline {rival})", mine_v < rival_v,
-                                f"{mine_v:.1f} vs {rival_v:.1f} {unit}"))  # fmt: skip
+        touch_goals += beats_baselines(obj, "mlp_fused_touch")
     if "mlp_fused_touch" in latency_ms:
         lat_t = latency_ms["mlp_fused_touch"]["median"]
         touch_goals.append((f"mlp_fused_touch: <= {G['latency_ms']} ms per estimate at batch 1",
