@@ -357,11 +357,12 @@ def main(argv: list[str] | None = None) -> dict:
              f"{b['rot_deg']['100']['median']:.1f} deg)"),
         ]  # fmt: skip
 
+    metrics = (("pos_mm", "mm", "position"), ("rot_sym_deg", "deg", "symmetry-aware rotation"))
+
     def beats_baselines(obj: str, mine: str) -> list[tuple[str, bool, str]]:
         """Goal lines: ``mine`` against the best baseline in position and in rotation."""
         lines = []
-        for metric, unit, what in (("pos_mm", "mm", "position"),
-                                   ("rot_sym_deg", "deg", "symmetry-aware rotation")):  # fmt: skip
+        for metric, unit, what in metrics:
             rival = best_baseline(obj, metric)
             mine_v = results[obj][mine][metric]["100"]["median"]
             rival_v = results[obj][rival][metric]["100"]["median"]
@@ -396,10 +397,11 @@ def main(argv: list[str] | None = None) -> dict:
     touched = [obj for obj in args.objects if "mlp_fused_touch" in results[obj]]
     for obj in touched:
         if obj == "egg":
-            for metric, unit in (("pos_mm", "mm"), ("rot_sym_deg", "deg")):
+            for metric, unit, what in metrics:
                 v = results[obj]["mlp_fused_touch"][metric]["100"]["median"]
-                touch_goals.append((f"egg: mlp_fused_touch {metric} at t=100 <= {G[metric]} "
-                                    f"{unit}", v <= G[metric], f"{v:.1f} {unit}"))  # fmt: skip
+                touch_goals.append((f"egg: mlp_fused_touch median {what} error at t=100 <= "
+                                    f"{G[metric]} {unit}", v <= G[metric],
+                                    f"{v:.1f} {unit}"))  # fmt: skip
         touch_goals += beats_baselines(obj, "mlp_fused_touch")
     if "mlp_fused_touch" in latency_ms:
         lat_t = latency_ms["mlp_fused_touch"]["median"]
