@@ -345,17 +345,22 @@ def main(argv: list[str] | None = None) -> dict:
 
     # goals
     goals = []
-    if has_egg:
-        b = egg[best]
-        goals += [
-            (f"{best}: median position error at t=100 <= {G['pos_mm']} mm on the egg",
+
+    def egg_thresholds(name: str) -> list[tuple[str, bool, str]]:
+        """Goal lines: ``name``'s egg errors at t=100 against the issue's thresholds."""
+        b = results["egg"][name]
+        return [
+            (f"{name}: median position error at t=100 <= {G['pos_mm']} mm on the egg",
              b["pos_mm"]["100"]["median"] <= G["pos_mm"],
              f"{b['pos_mm']['100']['median']:.1f} mm"),
-            (f"{best}: median symmetry-aware rotation error at t=100 <= {G['rot_sym_deg']} deg",
+            (f"{name}: median symmetry-aware rotation error at t=100 <= {G['rot_sym_deg']} deg",
              b["rot_sym_deg"]["100"]["median"] <= G["rot_sym_deg"],
              f"{b['rot_sym_deg']['100']['median']:.1f} deg (full rotation "
              f"{b['rot_deg']['100']['median']:.1f} deg)"),
         ]  # fmt: skip
+
+    if has_egg:
+        goals += egg_thresholds(best)
 
     metrics = (("pos_mm", "mm", "position"), ("rot_sym_deg", "deg", "symmetry-aware rotation"))
 
@@ -397,11 +402,7 @@ def main(argv: list[str] | None = None) -> dict:
     touched = [obj for obj in args.objects if "mlp_fused_touch" in results[obj]]
     for obj in touched:
         if obj == "egg":
-            for metric, unit, what in metrics:
-                v = results[obj]["mlp_fused_touch"][metric]["100"]["median"]
-                touch_goals.append((f"egg: mlp_fused_touch median {what} error at t=100 <= "
-                                    f"{G[metric]} {unit}", v <= G[metric],
-                                    f"{v:.1f} {unit}"))  # fmt: skip
+            touch_goals += egg_thresholds("mlp_fused_touch")
         touch_goals += beats_baselines(obj, "mlp_fused_touch")
     if "mlp_fused_touch" in latency_ms:
         lat_t = latency_ms["mlp_fused_touch"]["median"]
