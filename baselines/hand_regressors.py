@@ -30,9 +30,9 @@ import numpy as np
 import scipy.linalg
 
 from kopt_gym import quaternion as Q
+from kopt_gym.envs.shadow_hand.kinematics import PalmKinematics, shadow_palm
+from kopt_gym.envs.shadow_hand.pairs import BASE_FIELDS, PairDataset
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.hand_kinematics import PalmKinematics, shadow_palm
-from kopt_gym.hand_pairs import BASE_FIELDS, PairDataset
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 from predictors.hand_encoding import Encoding
 from predictors.pose_estimator import HandReading, InHandEstimator

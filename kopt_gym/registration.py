@@ -8,11 +8,11 @@ __all__ = ["ENV_IDS", "register_envs"]
 
 # id -> (entry point, max_episode_steps[, kwargs])
 _ENVS = {
-    "kopt_gym/Push-v0": ("kopt_gym.envs.push:PushEnv", 330),  # 11 s at 30 Hz, the paper's push
+    "kopt_gym/Push-v0": ("kopt_gym.envs.push.env:PushEnv", 330),  # 11 s at 30 Hz, the paper's push
     # The goal task RL learns on a CPU (Fetch-style: short episodes, goals near the object and
     # ahead of it, finger starting 1-3 cm from the polyflap); the README's "RL baselines" says why.
     "kopt_gym/PushGoal-v0": (
-        "kopt_gym.envs.push_goal:PushGoalEnv",
+        "kopt_gym.envs.push.goal:PushGoalEnv",
         50,  # 1.67 s at 30 Hz, as FetchPush's 50 steps
         {
             "object": "polyflap",
@@ -22,7 +22,7 @@ _ENVS = {
         },
     ),
     # 8 s at 25 Hz: twice the hand report's 100-step (4 s) sequences.
-    "kopt_gym/ShadowHandTrack-v0": ("kopt_gym.envs.shadow_hand:ShadowHandTrackEnv", 200),
+    "kopt_gym/ShadowHandTrack-v0": ("kopt_gym.envs.shadow_hand.env:ShadowHandTrackEnv", 200),
     # 30 s at 30 Hz: the paper's handover trials ran about half a minute.
     "kopt_gym/Handover-v0": ("kopt_gym.envs.handover.env:HandoverEnv", 900),
     # 15 s at 30 Hz: the paper's multi-contact lift (sec. V).

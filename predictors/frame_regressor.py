@@ -44,9 +44,9 @@ import mujoco
 import numpy as np
 
 from kopt_gym import quaternion as Q
+from kopt_gym.envs.shadow_hand.kinematics import PalmKinematics, shadow_palm
+from kopt_gym.envs.shadow_hand.pairs import PairDataset
 from kopt_gym.errors import DatasetError, InvalidArgumentError
-from kopt_gym.hand_kinematics import PalmKinematics, shadow_palm
-from kopt_gym.hand_pairs import PairDataset
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 from predictors.hand_encoding import contact_flags
 from predictors.pose_estimator import HandReading, InHandEstimator
@@ -165,7 +165,7 @@ class FrameRegressor(InHandEstimator):
 
     Args:
         symmetry_axis: the object's symmetry axis in its body frame (``(0, 0, 1)`` for the egg
-            and pen of :data:`kopt_gym.envs.shadow_hand.HAND_OBJECTS`), or None (block).
+            and pen of :data:`kopt_gym.envs.shadow_hand.env.HAND_OBJECTS`), or None (block).
         symmetry_group: with ``symmetry_axis=None``, the shape's finite group of
             self-rotations in scipy's naming (``"O"`` for the block, see
             :func:`symmetry_rotations`), or None (every rotation told apart).

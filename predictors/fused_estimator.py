@@ -34,9 +34,9 @@ import numpy as np
 
 from kopt_gym import metrics
 from kopt_gym import quaternion as Q
+from kopt_gym.envs.shadow_hand.kinematics import PalmKinematics
+from kopt_gym.envs.shadow_hand.pairs import PairDataset
 from kopt_gym.errors import InvalidArgumentError, NotFittedError
-from kopt_gym.hand_kinematics import PalmKinematics
-from kopt_gym.hand_pairs import PairDataset
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 from predictors.frame_regressor import FrameRegressor, pull_towards
 from predictors.pose_estimator import HandReading, InHandEstimator, load_estimator

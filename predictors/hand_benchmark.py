@@ -60,9 +60,9 @@ from typing import Any
 
 import numpy as np
 
-from kopt_gym.envs.shadow_hand import HAND_OBJECTS
+from kopt_gym.envs.shadow_hand.collection import HAND_ENV_ID
+from kopt_gym.envs.shadow_hand.env import HAND_OBJECTS
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.hand_collection import HAND_ENV_ID
 from kopt_gym.io import atomic_path, to_jsonable
 
 __all__ = [
@@ -144,7 +144,7 @@ def model_options(name: str, iterations: int) -> dict[str, Any]:
 def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> list[dict]:
     """The benchmark's jobs (plain dicts, so they travel to worker processes and Ray); the pair
     files exist (a file with touch sensors adds the touch conditions)."""
-    from kopt_gym.hand_pairs import PairDataset
+    from kopt_gym.envs.shadow_hand.pairs import PairDataset
 
     out_jobs = []
     for obj, path in data.items():
@@ -242,7 +242,7 @@ def _tuning_rows(job: dict, least: int = 20) -> np.ndarray | None:
     """Rows of the held-out episodes that are not test episodes (the test episodes are the
     first ``job["episodes"]`` of them, as :func:`_evaluate_context` takes them), or None if
     fewer than ``least`` such episodes exist."""
-    from kopt_gym.hand_pairs import PairDataset
+    from kopt_gym.envs.shadow_hand.pairs import PairDataset
 
     with PairDataset.open(job["data"]) as ds:
         _, val = ds.split_by_episode(0.1, job["seed"])
@@ -255,7 +255,7 @@ def _evaluate_context(job: dict):
     import gymnasium as gym
 
     from kopt_gym.collision import SurfacePoints
-    from kopt_gym.hand_pairs import PairDataset
+    from kopt_gym.envs.shadow_hand.pairs import PairDataset
     from predictors.hand_evaluation import held_out_episodes
 
     with PairDataset.open(job["data"]) as ds:
@@ -269,7 +269,7 @@ def _evaluate_context(job: dict):
 
 def _fit_baselines(job: dict, train: np.ndarray) -> None:
     from baselines.hand_regressors import ConstantPose, RigidGrasp, fit_regressions
-    from kopt_gym.hand_pairs import PairDataset
+    from kopt_gym.envs.shadow_hand.pairs import PairDataset
 
     files = model_files(job)
     ConstantPose().save(files["constant"])

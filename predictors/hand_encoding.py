@@ -14,7 +14,7 @@ the update for unrolled training), via :mod:`kopt_gym.quaternion`.
 * ``"palm"``: the pose in the palm frame, position (3, m) and the continuous 6-D rotation
   (Zhou et al. 2019): nothing jumps, and the input does not depend on where the wrist has
   turned the palm. The palm pose at each step comes from the joint angles
-  (:class:`kopt_gym.hand_kinematics.PalmKinematics`).
+  (:class:`kopt_gym.envs.shadow_hand.kinematics.PalmKinematics`).
 
 ``update`` (what the output is, and how it moves the pose, in that frame):
 
@@ -45,8 +45,8 @@ import dataclasses
 from typing import Any
 
 from kopt_gym import quaternion as Q
+from kopt_gym.envs.shadow_hand.pairs import N_ACTUATORS, N_JOINTS, N_TOUCH
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.hand_pairs import N_ACTUATORS, N_JOINTS, N_TOUCH
 
 __all__ = ["Encoding", "INPUTS", "UPDATES", "EXTRAS", "contact_flags"]
 

@@ -23,8 +23,8 @@ import gymnasium as gym
 import numpy as np
 
 from kopt_gym import metrics
+from kopt_gym.envs.shadow_hand.pairs import N_TOUCH, PairDataset
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.hand_pairs import N_TOUCH, PairDataset
 from kopt_gym.stats import median_ci, paired_tests
 from predictors.pose_estimator import HandReading, InHandEstimator
 

@@ -84,7 +84,7 @@ from scipy.special import logsumexp
 from kopt_gym import geometry
 from kopt_gym.collision import CollisionChecker, LinkSpheres
 from kopt_gym.dataset import Trajectory, TrajectoryDataset
-from kopt_gym.envs.push import TABLE_HEIGHT, make_push_checker
+from kopt_gym.envs.push.env import TABLE_HEIGHT, make_push_checker
 from kopt_gym.errors import CheckpointError, InvalidArgumentError
 from kopt_gym.io import to_jsonable
 from predictors.base import MotionPredictor, as_link_poses, as_trajectories

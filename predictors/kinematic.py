@@ -481,7 +481,7 @@ class KinematicOptimizer:
     Args:
         checker: the scene's collision checker (object surface points in the body frame, finger
             radii, table height, ground-sphere radius), e.g.
-            :func:`kopt_gym.envs.push.make_push_checker`.
+            :func:`kopt_gym.envs.push.env.make_push_checker`.
         config: constants, search box and swarm settings, see :class:`KinematicConfig`.
         rng: seed or generator of the swarm; the same seed gives the same corrections.
         links: the spheres of K contact links for :meth:`correct_links` (their radii replace
@@ -501,7 +501,7 @@ class KinematicOptimizer:
         if not isinstance(checker, CollisionChecker):
             raise InvalidArgumentError(
                 f"checker must be a CollisionChecker, got {type(checker).__name__}; build one "
-                "with kopt_gym.envs.push.make_push_checker(object_name)"
+                "with kopt_gym.envs.push.env.make_push_checker(object_name)"
             )
         if not isinstance(config, KinematicConfig):
             raise InvalidArgumentError(

@@ -36,10 +36,10 @@ residuals' robust scale (1.4826 x the median absolute residual, re-estimated eve
 smoothed with an EMA of 0.99): the loss turns linear exactly where residuals become outliers,
 as the model improves.
 
-Batches follow :func:`kopt_gym.hand_pairs.sequence_batches` with one generator per epoch seeded
-by ``(seed, epoch)`` and noise seeded by ``(seed, iteration)``, so the batch of iteration ``i``
-depends only on ``seed`` and ``i``: training is deterministic on CPU and a resumed run is
-bit-identical to an uninterrupted one.
+Batches follow :func:`kopt_gym.envs.shadow_hand.pairs.sequence_batches` with one generator per
+epoch seeded by ``(seed, epoch)`` and noise seeded by ``(seed, iteration)``, so the batch of
+iteration ``i`` depends only on ``seed`` and ``i``: training is deterministic on CPU and a resumed
+run is bit-identical to an uninterrupted one.
 
 Inference runs on numpy (no torch, no scipy ``Rotation`` in the loop): batched for many hands,
 and for one hand a path on MuJoCo's own pose functions (``mju_mulPose`` etc.), which costs a
@@ -61,9 +61,8 @@ import torch
 from torch import nn
 
 from kopt_gym import quaternion as Q
-from kopt_gym.errors import CheckpointError, InvalidArgumentError
-from kopt_gym.hand_kinematics import PalmKinematics, shadow_palm
-from kopt_gym.hand_pairs import (
+from kopt_gym.envs.shadow_hand.kinematics import PalmKinematics, shadow_palm
+from kopt_gym.envs.shadow_hand.pairs import (
     BASE_FIELDS,
     N_JOINTS,
     N_TOUCH,
@@ -71,6 +70,7 @@ from kopt_gym.hand_pairs import (
     sequence_batches,
     sequence_starts,
 )
+from kopt_gym.errors import CheckpointError, InvalidArgumentError
 from kopt_gym.io import atomic_path
 from predictors.checkpoint import check_header
 from predictors.hand_encoding import Encoding, contact_flags

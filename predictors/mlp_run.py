@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from kopt_gym.envs.shadow_hand.pairs import PairDataset
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.hand_pairs import PairDataset
 from kopt_gym.io import atomic_path, to_jsonable
 from kopt_gym.plotting import plt, save_figure
 from predictors.mlp import MLPPredictor

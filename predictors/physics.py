@@ -33,9 +33,9 @@ import scipy.optimize
 from tqdm.auto import tqdm
 
 import kopt_gym  # noqa: F401  (registers the envs)
-from kopt_gym.collection import PUSH_ENV_ID
 from kopt_gym.dataset import Trajectory, TrajectoryDataset
-from kopt_gym.envs.push import PUSH_OBJECTS
+from kopt_gym.envs.push.collection import PUSH_ENV_ID
+from kopt_gym.envs.push.env import PUSH_OBJECTS
 from kopt_gym.errors import CheckpointError, InvalidArgumentError
 from kopt_gym.metrics import pose_l1_error
 from kopt_gym.paths import PUSH_ASSETS_DIR

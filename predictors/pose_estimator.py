@@ -6,8 +6,8 @@ per step (joint angles, optionally joint velocities and actuator targets). Every
 MLP of :mod:`predictors.mlp` and the baselines of :mod:`baselines.hand_regressors`, implements
 :class:`InHandEstimator`, so one can be swapped for another without reading its code:
 
-* ``fit(data, rows=None)`` learns from hand pairs (:class:`kopt_gym.hand_pairs.PairDataset` or
-  a dict of its arrays);
+* ``fit(data, rows=None)`` learns from hand pairs
+  (:class:`kopt_gym.envs.shadow_hand.pairs.PairDataset` or a dict of its arrays);
 * ``predict_batch(previous, current, object_prev)`` is one step for ``B`` hands, from the
   previous pose (the true one: teacher forcing);
 * ``reset(object_pose, hand)`` / ``predict(hand)`` track open loop, each estimate feeding the
@@ -30,8 +30,8 @@ from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 
+from kopt_gym.envs.shadow_hand.pairs import N_ACTUATORS, N_JOINTS, N_TOUCH
 from kopt_gym.errors import CheckpointError, InvalidArgumentError, NotFittedError
-from kopt_gym.hand_pairs import N_ACTUATORS, N_JOINTS, N_TOUCH
 
 __all__ = ["HandReading", "InHandEstimator", "load_estimator", "ESTIMATOR_KINDS"]
 
@@ -53,7 +53,7 @@ class HandReading(NamedTuple):
     """What the hand senses at one step, for one hand ``(24,)`` or many ``(..., 24)``.
 
     Attributes:
-        joints: joint angles, rad, in :data:`kopt_gym.envs.shadow_hand.HAND_JOINTS` order.
+        joints: joint angles, rad, in :data:`kopt_gym.envs.shadow_hand.env.HAND_JOINTS` order.
         velocities: joint velocities, rad/s (same order), or None.
         targets: the 20 actuator position targets in force during the step into this reading,
             rad, or None.

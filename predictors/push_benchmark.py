@@ -29,7 +29,7 @@ Conditions (each with its own optimiser and random generator):
 The optimiser's rotation weight ``c_quaternion`` is chosen on the training pushes only, by the
 open-loop error of ``kde_opt`` on held-out training pushes (see :func:`choose_optimizer`).
 Penetrations are measured exactly with MuJoCo's geom distances on the world's real shape
-(:class:`kopt_gym.envs.push_contact.PenetrationProbe`), never on the optimiser's points. On the
+(:class:`kopt_gym.envs.push.contact.PenetrationProbe`), never on the optimiser's points. On the
 frames the optimiser changed, the error against the truth before and after the change is
 recorded (``corrections``), for predictions and for the cleaned training tracks.
 """
@@ -45,10 +45,10 @@ from typing import Any
 import numpy as np
 
 from kopt_gym import metrics, stats
-from kopt_gym.collection import collect_pushes, push_dataset_path
 from kopt_gym.dataset import Trajectory, TrajectoryDataset
-from kopt_gym.envs.push import PUSH_OBJECTS, make_push_checker
-from kopt_gym.envs.push_contact import PenetrationProbe
+from kopt_gym.envs.push.collection import collect_pushes, push_dataset_path
+from kopt_gym.envs.push.contact import PenetrationProbe
+from kopt_gym.envs.push.env import PUSH_OBJECTS, make_push_checker
 from kopt_gym.errors import DatasetError, InvalidArgumentError
 from kopt_gym.io import to_jsonable
 from kopt_gym.tracker import PRESETS

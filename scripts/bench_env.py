@@ -35,7 +35,7 @@ GOAL_RATIO = 0.8
 
 def _variants() -> list[tuple[str, str, dict]]:
     """(row name, env id, kwargs) for every registered env; push once per object."""
-    from kopt_gym.envs.push import PUSH_OBJECTS
+    from kopt_gym.envs.push.env import PUSH_OBJECTS
 
     rows = []
     for env_id in kopt_gym.ENV_IDS:

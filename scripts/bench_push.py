@@ -14,7 +14,7 @@ Protocols:
 
 Worlds (``--world``, default both): ``matched`` (the object is the nominal model up to mass,
 friction and centre of mass) and ``gap`` (a reality gap the physics baselines cannot fit; see
-:mod:`kopt_gym.envs.push_worlds`). ``--tracker`` picks the tracker preset; ``--sweep-tracker``
+:mod:`kopt_gym.envs.push.worlds`). ``--tracker`` picks the tracker preset; ``--sweep-tracker``
 runs the paper protocol for every preset (none, low, default, high) and plots error vs preset.
 
 Prints markdown tables and the goals, writes JSON and figures. Jobs (object x world x draw) run in
@@ -42,8 +42,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from kopt_gym import stats
-from kopt_gym.envs.push import PUSH_OBJECTS
-from kopt_gym.envs.push_worlds import WORLDS
+from kopt_gym.envs.push.env import PUSH_OBJECTS
+from kopt_gym.envs.push.worlds import WORLDS
 from kopt_gym.io import atomic_path, to_jsonable
 from kopt_gym.tracker import PRESETS
 from predictors.push_benchmark import (

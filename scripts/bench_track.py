@@ -41,8 +41,8 @@ import numpy as np
 import torch
 
 import kopt_gym
-from kopt_gym.hand_collection import HAND_ENV_ID, collect_hand_pairs, collection_scaling
-from kopt_gym.hand_pairs import PairDataset
+from kopt_gym.envs.shadow_hand.collection import HAND_ENV_ID, collect_hand_pairs, collection_scaling
+from kopt_gym.envs.shadow_hand.pairs import PairDataset
 from kopt_gym.io import atomic_path, to_jsonable
 from predictors import hand_benchmark as hb
 from predictors.hand_evaluation import (

@@ -12,10 +12,10 @@ import json
 import os
 import time
 
-from kopt_gym.collection import collect_pushes, push_dataset_path
 from kopt_gym.dataset import TrajectoryDataset
-from kopt_gym.envs.push import PUSH_OBJECTS
-from kopt_gym.envs.push_worlds import WORLDS
+from kopt_gym.envs.push.collection import collect_pushes, push_dataset_path
+from kopt_gym.envs.push.env import PUSH_OBJECTS
+from kopt_gym.envs.push.worlds import WORLDS
 from kopt_gym.plotting import plot_pushes
 from kopt_gym.tracker import PRESETS
 

@@ -22,9 +22,9 @@ import json
 import os
 from pathlib import Path
 
-from kopt_gym.envs.shadow_hand import HAND_OBJECTS
-from kopt_gym.hand_collection import collect_hand_pairs, collection_scaling
-from kopt_gym.hand_pairs import partial_path
+from kopt_gym.envs.shadow_hand.collection import collect_hand_pairs, collection_scaling
+from kopt_gym.envs.shadow_hand.env import HAND_OBJECTS
+from kopt_gym.envs.shadow_hand.pairs import partial_path
 from kopt_gym.io import atomic_path
 
 LOCAL = "local"  # --ray without an address: start a local Ray instance

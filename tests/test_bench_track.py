@@ -59,7 +59,7 @@ def test_cli_collects_trains_evaluates_and_writes_the_documented_json(tmp_path, 
 def test_cli_runs_without_the_egg_and_gives_the_block_its_symmetry_group(tmp_path, capsys):
     import bench_track
 
-    from kopt_gym.hand_collection import collect_hand_pairs
+    from kopt_gym.envs.shadow_hand.collection import collect_hand_pairs
     from predictors import hand_benchmark as hb
     from predictors.frame_regressor import FrameRegressor
 

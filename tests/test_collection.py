@@ -12,8 +12,8 @@ import pytest
 
 import kopt_gym  # noqa: F401
 from baselines import RandomPushPolicy
-from kopt_gym.collection import collect_pushes, record_push
 from kopt_gym.dataset import TrajectoryDataset
+from kopt_gym.envs.push.collection import collect_pushes, record_push
 from kopt_gym.errors import DatasetError, InvalidArgumentError
 
 REPO = Path(__file__).resolve().parents[1]

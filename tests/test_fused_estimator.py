@@ -10,9 +10,9 @@ from scipy.spatial.transform import Rotation
 
 from baselines.hand_regressors import ConstantPose
 from kopt_gym import quaternion as Q
+from kopt_gym.envs.shadow_hand.kinematics import shadow_palm
+from kopt_gym.envs.shadow_hand.pairs import PairDataset, PairMetadata, PairWriter
 from kopt_gym.errors import InvalidArgumentError, NotFittedError
-from kopt_gym.hand_kinematics import shadow_palm
-from kopt_gym.hand_pairs import PairDataset, PairMetadata, PairWriter
 from predictors.frame_regressor import (
     FrameRegressor,
     matrix_to_quaternion,
@@ -363,7 +363,7 @@ def test_the_benchmark_tunes_on_held_out_episodes_it_does_not_test_on(dataset):
 def touch_dataset(tmp_path_factory):
     """Pairs whose object sits 12 mm to one side or the other of where the joints put it, a side
     drawn per row that only one touch zone feels (the other zones: random contacts)."""
-    from kopt_gym.hand_pairs import EXTRA_FIELDS, TOUCH_FIELD
+    from kopt_gym.envs.shadow_hand.pairs import EXTRA_FIELDS, TOUCH_FIELD
 
     data = determined_pairs(60, seed=3)
     rng = np.random.default_rng(11)

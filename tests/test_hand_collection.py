@@ -19,9 +19,9 @@ from baselines.hand_regressors import (
     n_terms,
 )
 from kopt_gym import geometry
+from kopt_gym.envs.shadow_hand.collection import collect_hand_pairs
+from kopt_gym.envs.shadow_hand.pairs import PairDataset, partial_path
 from kopt_gym.errors import InvalidArgumentError, NotFittedError
-from kopt_gym.hand_collection import collect_hand_pairs
-from kopt_gym.hand_pairs import PairDataset, partial_path
 from predictors.hand_encoding import Encoding
 from predictors.pose_estimator import HandReading
 

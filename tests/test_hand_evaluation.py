@@ -12,7 +12,7 @@ from test_mlp import synthetic_pairs
 
 from baselines.hand_regressors import ConstantPose
 from kopt_gym import metrics
-from kopt_gym.hand_pairs import PairDataset, PairMetadata, PairWriter
+from kopt_gym.envs.shadow_hand.pairs import PairDataset, PairMetadata, PairWriter
 from predictors import hand_benchmark as hb
 from predictors.hand_evaluation import (
     batched_cost,

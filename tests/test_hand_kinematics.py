@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from kopt_gym import quaternion as Q
-from kopt_gym.envs.shadow_hand import _hand_model, _scene_path
+from kopt_gym.envs.shadow_hand.env import _hand_model, _scene_path
+from kopt_gym.envs.shadow_hand.kinematics import PalmKinematics, shadow_palm
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.hand_kinematics import PalmKinematics, shadow_palm
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from kopt_gym.errors import DatasetError, InvalidArgumentError
-from kopt_gym.hand_pairs import (
+from kopt_gym.envs.shadow_hand.pairs import (
     BASE_FIELDS,
     EXTRA_FIELDS,
     FIELDS,
@@ -24,6 +23,7 @@ from kopt_gym.hand_pairs import (
     sequence_starts,
     shuffled_order,
 )
+from kopt_gym.errors import DatasetError, InvalidArgumentError
 
 META = PairMetadata(
     env_id="kopt_gym/ShadowHandEgg-v0",
@@ -269,7 +269,7 @@ def test_hard_kill_keeps_episodes_up_to_the_last_full_chunk(tmp_path, episodes):
     (tmp_path / "eps.pkl").write_bytes(pickle.dumps((META, episodes)))
     code = f"""
 import os, pickle
-from kopt_gym.hand_pairs import PairWriter
+from kopt_gym.envs.shadow_hand.pairs import PairWriter
 meta, episodes = pickle.loads(open({str(tmp_path / "eps.pkl")!r}, "rb").read())
 w = PairWriter({str(path)!r}, meta, chunk_rows=16).__enter__()
 for ep in episodes[:6]:

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from kopt_gym import geometry
 from kopt_gym.collision import CollisionChecker, LinkSpheres, SurfacePoints
 from kopt_gym.dataset import Trajectory
-from kopt_gym.envs.push import TABLE_HEIGHT, make_push_checker
+from kopt_gym.envs.push.env import TABLE_HEIGHT, make_push_checker
 from kopt_gym.errors import CheckpointError, InvalidArgumentError
 from kopt_gym.metrics import pose_l1_error
 from predictors.base import as_link_poses

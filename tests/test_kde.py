@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from kopt_gym.collection import collect_pushes
 from kopt_gym.dataset import TrajectoryDataset
+from kopt_gym.envs.push.collection import collect_pushes
 from kopt_gym.errors import CheckpointError, InvalidArgumentError, NotFittedError
 from kopt_gym.geometry import align_quaternion_sign
 from kopt_gym.metrics import pose_l1_error

@@ -14,9 +14,9 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from kopt_gym import quaternion as Q
+from kopt_gym.envs.shadow_hand.kinematics import shadow_palm
+from kopt_gym.envs.shadow_hand.pairs import PairDataset, PairMetadata, PairWriter
 from kopt_gym.errors import CheckpointError, InvalidArgumentError, NotFittedError
-from kopt_gym.hand_kinematics import shadow_palm
-from kopt_gym.hand_pairs import PairDataset, PairMetadata, PairWriter
 from kopt_gym.metrics import position_error_mm, rotation_error_deg
 from predictors.hand_encoding import INPUTS, UPDATES, Encoding
 from predictors.mlp import MLPPredictor, apply_update, huber_beta, smooth_l1, targets

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 import kopt_gym  # noqa: F401  (registers the envs)
 from baselines.random_push import RandomPushPolicy
-from kopt_gym.collection import PUSH_ENV_ID, episode_seed, record_push
+from kopt_gym.envs.push.collection import PUSH_ENV_ID, episode_seed, record_push
 from kopt_gym.errors import CheckpointError, InvalidArgumentError, NotFittedError
 from kopt_gym.metrics import position_error_mm, rotation_error_deg
 from predictors.checkpoint import save_checkpoint

@@ -16,8 +16,8 @@ from baselines.hand_regressors import (
     PolynomialRegression,
     RigidGrasp,
 )
+from kopt_gym.envs.shadow_hand.observer import HandTrackingObserver
 from kopt_gym.errors import CheckpointError, InvalidArgumentError, NotFittedError
-from kopt_gym.hand_observer import HandTrackingObserver
 from predictors.frame_regressor import FrameRegressor
 from predictors.mlp import MLPPredictor
 from predictors.pose_estimator import HandReading, InHandEstimator, load_estimator

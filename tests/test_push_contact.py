@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kopt_gym.envs.push import TABLE_HEIGHT
-from kopt_gym.envs.push_contact import PenetrationProbe
+from kopt_gym.envs.push.contact import PenetrationProbe
+from kopt_gym.envs.push.env import TABLE_HEIGHT
 from kopt_gym.errors import InvalidArgumentError
 
 FAR_FINGER = np.array([[0.3, 0.3, 0.45]])

@@ -8,8 +8,8 @@ import pytest
 
 import kopt_gym  # noqa: F401  (registers the envs)
 from baselines import RandomPushPolicy
-from kopt_gym.collection import record_push
-from kopt_gym.envs.push import PUSH_OBJECTS, TABLE_HEIGHT
+from kopt_gym.envs.push.collection import record_push
+from kopt_gym.envs.push.env import PUSH_OBJECTS, TABLE_HEIGHT
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.geometry import position_error
 from kopt_gym.metrics import penetration_per_frame

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from kopt_gym.collection import collect_pushes
+from kopt_gym.envs.push.collection import collect_pushes
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 BLOCKS = re.findall(r"^```python\n(.*?)^```", README.read_text(), flags=re.S | re.M)

@@ -13,7 +13,7 @@ import pytest
 
 import kopt_gym  # noqa: F401  (registers the envs)
 from baselines import RandomHandPolicy
-from kopt_gym.envs.shadow_hand import DROP_HEIGHT, HAND_JOINTS, HAND_OBJECTS, ShadowHandTrackEnv
+from kopt_gym.envs.shadow_hand.env import DROP_HEIGHT, HAND_JOINTS, HAND_OBJECTS, ShadowHandTrackEnv
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.wrappers import PredictionObserver
 from predictors.base import MotionPredictor

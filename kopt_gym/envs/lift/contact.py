@@ -4,7 +4,7 @@ The kinematic optimiser removes penetrations measured on the scanned cloud and t
 measuring its success on those would be circular. This probe places the true object geoms at a
 predicted pose and the hand at the given link poses (palm and joints recovered from the links)
 and asks ``mujoco.mj_geomDistance`` for the signed distance of every finger capsule to every
-object geom: independent of any point set (as :mod:`kopt_gym.envs.push_contact` for pushes).
+object geom: independent of any point set (as :mod:`kopt_gym.envs.push.contact` for pushes).
 """
 
 from __future__ import annotations

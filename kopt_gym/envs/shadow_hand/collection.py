@@ -5,7 +5,7 @@ Episode ``i`` runs :class:`baselines.RandomHandPolicy` in ``kopt_gym/ShadowHandT
 reset seed derived from ``(seed, i)`` alone, so a run is the same whatever the backend and the
 number of workers, an interrupted run resumes after its last complete episode with the same
 result, and an episode lost with a killed Ray worker is collected again identically. Rows
-stream to disk through :class:`kopt_gym.hand_pairs.PairWriter` (memory stays O(chunk)).
+stream to disk through :class:`kopt_gym.envs.shadow_hand.pairs.PairWriter` (memory stays O(chunk)).
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
-from kopt_gym.collection import episode_seed
+from kopt_gym.envs.push.collection import episode_seed
+from kopt_gym.envs.shadow_hand.pairs import EXTRA_FIELDS, TOUCH_FIELD, PairMetadata, PairWriter
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.hand_pairs import EXTRA_FIELDS, TOUCH_FIELD, PairMetadata, PairWriter
 
 __all__ = [
     "HAND_ENV_ID",
@@ -164,8 +164,8 @@ def collect_hand_pairs(
     """Collect at least ``pairs`` consecutive-step pairs into ``out_path`` (atomic on finish).
 
     Episodes are written whole, in index order, with joint velocities and actuator targets
-    (:data:`kopt_gym.hand_pairs.EXTRA_FIELDS`); the file is the same for every backend and
-    number of workers.
+    (:data:`kopt_gym.envs.shadow_hand.pairs.EXTRA_FIELDS`); the file is the same for every
+    backend and number of workers.
 
     Args:
         touch_sensors: run the env with Gym's touch sensors and store them (``touch``, N); the

@@ -8,14 +8,15 @@ from typing import Any
 import numpy as np
 from gymnasium import utils
 
-from kopt_gym.envs.push import TABLE_HALF_SIZE, PushEnv
+from kopt_gym.envs.push.env import TABLE_HALF_SIZE, PushEnv
 from kopt_gym.errors import InvalidArgumentError
 
 __all__ = ["PushGoalEnv"]
 
 
 class PushGoalEnv(PushEnv):
-    """:class:`~kopt_gym.envs.push.PushEnv` with goals ahead of the object, seen from the finger.
+    """:class:`~kopt_gym.envs.push.env.PushEnv` with goals ahead of the object, seen from the
+    finger.
 
     ## Description
     The same scene, tracker, actions, observations and rewards as ``Push-v0``; only the goal

@@ -13,8 +13,8 @@ from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
 
 from kopt_gym.collision import CollisionChecker, SurfacePoints
-from kopt_gym.envs.push_worlds import build_push_model, check_world, gap_friction_factors
-from kopt_gym.envs.push_worlds import rest_height as world_rest_height
+from kopt_gym.envs.push.worlds import build_push_model, check_world, gap_friction_factors
+from kopt_gym.envs.push.worlds import rest_height as world_rest_height
 from kopt_gym.envs.validation import check_range, reset_options, validated_vector
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.paths import PUSH_ASSETS_DIR
@@ -109,7 +109,7 @@ class PushEnv(MujocoEnv, utils.EzPickle):
     - ``world`` (str, ``"matched"``): ``"matched"``, the object is the nominal model of
       ``assets/push/objects``; ``"gap"``, a "real" object that differs from it in shape,
       patchy friction, torsional and rolling friction and contact softness
-      (:mod:`kopt_gym.envs.push_worlds` lists every difference). Predictors and the physics
+      (:mod:`kopt_gym.envs.push.worlds` lists every difference). Predictors and the physics
       baselines only know the nominal model.
     - ``randomize_physics`` (bool, False): sample mass, friction and centre of mass per episode:
       mass x U(``mass_scale_range``), friction U(``friction_range``), each centre-of-mass

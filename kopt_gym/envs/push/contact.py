@@ -14,8 +14,8 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from kopt_gym.envs.push import PUSH_OBJECTS
-from kopt_gym.envs.push_worlds import build_push_model
+from kopt_gym.envs.push.env import PUSH_OBJECTS
+from kopt_gym.envs.push.worlds import build_push_model
 from kopt_gym.errors import InvalidArgumentError
 
 __all__ = ["ExactPenetration", "PenetrationProbe"]

@@ -170,7 +170,7 @@ _SHADOW: list[PalmKinematics] = []
 def shadow_palm() -> PalmKinematics:
     """The palm of ``kopt_gym/ShadowHandTrack-v0``'s Shadow hand (the same for every object)."""
     if not _SHADOW:
-        from kopt_gym.envs.shadow_hand import _hand_model, _scene_path
+        from kopt_gym.envs.shadow_hand.env import _hand_model, _scene_path
 
         _SHADOW.append(PalmKinematics.from_model(_hand_model(_scene_path("egg"))))
     return _SHADOW[0]

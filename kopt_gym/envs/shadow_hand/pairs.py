@@ -113,7 +113,10 @@ def partial_path(path: str | os.PathLike) -> Path:
 
 
 def _how_to_create(path: Path) -> str:
-    return f"by collecting pairs with kopt_gym.hand_pairs.PairWriter({str(path)!r}, metadata)"
+    return (
+        "by collecting pairs with "
+        f"kopt_gym.envs.shadow_hand.pairs.PairWriter({str(path)!r}, metadata)"
+    )
 
 
 @dataclass(frozen=True)
@@ -225,7 +228,8 @@ class PairWriter:
             )
         if not isinstance(metadata, PairMetadata):
             raise InvalidArgumentError(
-                f"metadata is {type(metadata).__name__}; pass a kopt_gym.hand_pairs.PairMetadata"
+                f"metadata is {type(metadata).__name__}; "
+                "pass a kopt_gym.envs.shadow_hand.pairs.PairMetadata"
             )
         if int(chunk_rows) < 1:
             raise InvalidArgumentError(f"chunk_rows={chunk_rows}; pass an int >= 1")
