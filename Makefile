@@ -50,8 +50,12 @@ setup:
 bench: setup
 	$(PYTHON) scripts/bench_push.py --out runs/bench_push
 
+# The suite on TEST_WORKERS processes (pytest-xdist; each test file stays on one, so its
+# module fixtures are built once); TEST_WORKERS=0 runs it in this process.
+TEST_WORKERS ?= 2
+
 test: setup
-	$(PYTHON) -m pytest -q
+	$(PYTHON) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 lint:
 	$(PYTHON) -m ruff check .
