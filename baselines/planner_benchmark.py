@@ -25,7 +25,7 @@ from baselines.handover_benchmark import run_episode
 from kopt_gym.envs.handover.env import OUTCOMES
 from kopt_gym.io import atomic_path, to_jsonable
 
-__all__ = ["VARIANTS", "Job", "run_job", "run_jobs", "ik_comparison"]
+__all__ = ["VARIANTS", "Job", "run_job", "run_jobs", "ik_comparison", "falls", "handover_goals"]
 
 # Policy variants: keyword arguments of GraspPlannerPolicy ("scripted": the reference policy).
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -49,6 +49,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 Job = tuple  # (variant, object, motion, env_kwargs, policy_kwargs, seeds, seconds, tag)
+
+SUCCESS_GOAL = 0.95  # issue 10: Table 1 success over all test objects on random motion
+CYCLE_GOAL_HZ = 30.0  # issue 10: the planning cycle with N = 20
+SAME_TRIALS = "planner (same trials)"  # the planner's row of the baseline table
 
 
 def _policy(variant: str, env, policy_kwargs: dict):
@@ -195,3 +199,62 @@ def _ik_stats(result, targets, times, geometry) -> dict[str, float]:
         "task_error_median": float(np.median(result.error)),
         "colliding": float(np.mean(result.collides)),
     }
+
+
+def falls(values: Sequence[float | None]) -> bool:
+    """Does the sequence fall: never rising from one value to the next, and lower at its end
+    than at its start (ties such as 1 / 1 / 1 / 1 do not fall)? False with a missing value."""
+    if len(values) < 2 or any(v is None for v in values):
+        return False
+    v = [float(x) for x in values]
+    return all(b <= a for a, b in zip(v, v[1:], strict=False)) and v[-1] < v[0]
+
+
+def handover_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """Issue 10's goals judged on the benchmark's JSON-ready ``results`` (the layout
+    ``scripts/bench_handover.py`` writes), one ``{"goal", "met", "detail"}`` per goal whose
+    experiment ran: Table 1 success >= 95 %, the planner beating every baseline on the same
+    trials, Table 2's task-space error and Table 3's switches falling (:func:`falls`) on every
+    object, and a cycle of at least 30 Hz."""
+    rows = []
+    overall = results.get("table1_overall")
+    if overall:
+        rate, (low, high) = overall["success_rate"], overall["success_ci95"]
+        rows.append({"goal": f"Table 1: success >= {100 * SUCCESS_GOAL:.0f} % over all test "
+                             "objects on random motion", "met": rate >= SUCCESS_GOAL,
+                     "detail": f"{100 * rate:.1f} % of {overall['trials']} trials (Wilson 95 % "
+                               f"{100 * low:.1f}-{100 * high:.1f} %)"})  # fmt: skip
+    baselines = results.get("baselines") or {}
+    ours = baselines.get(SAME_TRIALS)
+    others = {name: row for name, row in baselines.items() if name != SAME_TRIALS}
+    if ours and others:
+        behind = [name for name, row in others.items()
+                  if not ours["success_rate"] > row["success_rate"]]  # fmt: skip
+        parts = [f"{name} {100 * row['success_rate']:.0f} % (McNemar p "
+                 f"{'-' if row['mcnemar_p'] is None else format(row['mcnemar_p'], '.3g')})"
+                 for name, row in others.items()]  # fmt: skip
+        detail = f"planner {100 * ours['success_rate']:.0f} % on {ours['episodes']} trials; "
+        detail += ", ".join(parts) + (f"; not beaten: {', '.join(behind)}" if behind else "")
+        rows.append({"goal": "the planner's success beats every baseline's on the same trials",
+                     "met": not behind, "detail": detail})  # fmt: skip
+    for table, key, goal in (
+        ("table2", "task_error", "Table 2: the average task-space error falls as N grows "
+                                 "(N = 10 / 20 / 30), on every object"),
+        ("table3", "switches", "Table 3: switches fall as delta_c grows (0.2 / 0.4 / 0.6 / "
+                               "0.8), on every object"),
+    ):  # fmt: skip
+        cells = {obj: row for obj, row in (results.get(table) or {}).items() if row}
+        if not cells:
+            continue
+        series = {obj: [row[k][key] for k in sorted(row, key=float)] for obj, row in cells.items()}
+        flat = [obj for obj, values in series.items() if not falls(values)]
+        detail = "; ".join(
+            f"{obj} " + " / ".join("-" if v is None else f"{v:.4g}" for v in values)
+            for obj, values in series.items()
+        ) + (f"; not falling: {', '.join(flat)}" if flat else "")  # fmt: skip
+        rows.append({"goal": goal, "met": not flat, "detail": detail})
+    if results.get("cycle_hz") is not None:
+        hz = float(results["cycle_hz"])
+        rows.append({"goal": f"the planning cycle >= {CYCLE_GOAL_HZ:.0f} Hz with N = 20",
+                     "met": hz >= CYCLE_GOAL_HZ, "detail": f"{hz:.1f} Hz"})  # fmt: skip
+    return rows

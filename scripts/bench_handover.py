@@ -49,7 +49,13 @@ from scipy import stats as scipy_stats  # noqa: E402
 from tqdm.auto import tqdm  # noqa: E402
 
 from baselines.handover_benchmark import MOTION_SETTINGS  # noqa: E402
-from baselines.planner_benchmark import ik_comparison, outcome_counts, run_jobs  # noqa: E402
+from baselines.planner_benchmark import (  # noqa: E402
+    SAME_TRIALS,
+    handover_goals,
+    ik_comparison,
+    outcome_counts,
+    run_jobs,
+)
 from kopt_gym.envs.handover import TEST_OBJECTS  # noqa: E402
 from kopt_gym.io import atomic_path, to_jsonable  # noqa: E402
 
@@ -177,12 +183,12 @@ def main(argv: list[str] | None = None) -> dict:
         if job[1] in baseline_objects
         for e in r["episodes"][:base_episodes]
     ]
-    groups = {"planner (same trials)": planner_same, **groups} if groups else {}
+    groups = {SAME_TRIALS: planner_same, **groups} if groups else {}
     for name, eps in groups.items():
         counts = outcome_counts(eps)
         rate = counts["success"] / len(eps)
         fails = {o: c for o, c in counts.items() if o != "success" and c}
-        p = None if name == "planner (same trials)" else _mcnemar(planner_same, eps)
+        p = None if name == SAME_TRIALS else _mcnemar(planner_same, eps)
         baselines[name] = {"success_rate": rate, "episodes": len(eps), "failures": fails,
                            "mcnemar_p": p}  # fmt: skip
         lines.append(f"| {name} | {100 * rate:.0f} | {len(eps)} | {fails or '-'} | "
@@ -255,8 +261,6 @@ def main(argv: list[str] | None = None) -> dict:
                 f"{row['rotation_deg_median']:.1f} | {row['task_error_median']:.4f} | "
                 f"{100 * row['colliding']:.0f} % |"
             )
-    text = "\n".join(lines)
-    print(text)
     out = {"table1": table1, "table1_overall": table1_overall, "table2": table2,
            "table3": table3, "speed": speed,
            "cycle_hz": cycle_hz, "env_step_ms": env_ms, "cycle_ms": cycle_ms,
@@ -265,6 +269,11 @@ def main(argv: list[str] | None = None) -> dict:
                         "baseline_episodes": base_episodes, "track_seconds": track_seconds,
                         "track_seeds": args.track_seeds,
                         "machine": platform.platform(), "load": os.getloadavg()}}  # fmt: skip
+    out["goals"] = handover_goals(out)
+    lines += ["", "## Goals (issue 10)", ""]
+    lines += [f"- [{'met' if g['met'] else 'NOT met'}] {g['goal']}: {g['detail']}"
+              for g in out["goals"]]  # fmt: skip
+    print("\n".join(lines))
     if args.json is not None:
         with atomic_path(args.json, suffix=".json") as tmp:
             tmp.write_text(json.dumps(to_jsonable(out), indent=1))

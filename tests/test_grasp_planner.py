@@ -474,3 +474,42 @@ def test_table1_failures_name_the_phase_they_happened_in():
         "collided_person 3 (approach 2, close 1); dropped 1 (hold 1); timeout 1 (unknown 1)"
     )
     assert bench_handover._format_failures({}, {}) == "-"
+
+
+def test_goal_lines_judge_each_goal_on_the_numbers_the_tables_print():
+    """bench_handover's goals: success against 95 %, the planner strictly ahead of every
+    baseline, Tables 2-3 falling on every object (ties do not fall), the cycle against 30 Hz."""
+    from baselines.planner_benchmark import falls, handover_goals
+
+    assert falls([3, 2, 2, 1]) and falls([0.5, 0.4, 0.1])
+    assert not falls([1, 1, 1, 1]) and not falls([3, 4, 1]) and not falls([0.2, None, 0.1])
+
+    def cells(values, label):
+        return {str(k): {label: v} for k, v in zip(values[0], values[1], strict=True)}
+
+    results = {
+        "table1_overall": {"success_rate": 0.932, "trials": 140, "success_ci95": [0.88, 0.97]},
+        "baselines": {
+            "planner (same trials)": {"success_rate": 0.9, "episodes": 21, "mcnemar_p": None},
+            "paper": {"success_rate": 0.0, "episodes": 21, "mcnemar_p": 1e-6},
+            "scripted": {"success_rate": 0.9, "episodes": 21, "mcnemar_p": 1.0},
+        },
+        "table2": {"big_can": cells(([10, 20, 30], [0.3, 0.2, 0.1]), "task_error"),
+                   "dishwash": cells(([10, 20, 30], [0.3, 0.25, 0.2]), "task_error")},
+        "table3": {"big_can": cells(([0.2, 0.4, 0.6, 0.8], [5, 4, 4, 2]), "switches"),
+                   "lego_toy": cells(([0.2, 0.4, 0.6, 0.8], [1, 1, 1, 1]), "switches")},
+        "cycle_hz": 120.0,
+    }  # fmt: skip
+    goals = {g["goal"].split(":")[0]: g for g in handover_goals(results)}
+    assert len(goals) == 5
+    table1 = goals["Table 1"]
+    assert not table1["met"] and "93.2 % of 140 trials" in table1["detail"]
+    versus = goals["the planner's success beats every baseline's on the same trials"]
+    assert not versus["met"] and versus["detail"].endswith("not beaten: scripted")
+    assert goals["Table 2"]["met"] and "big_can 0.3 / 0.2 / 0.1" in goals["Table 2"]["detail"]
+    assert not goals["Table 3"]["met"]
+    assert goals["Table 3"]["detail"].endswith("not falling: lego_toy")
+    assert goals["the planning cycle >= 30 Hz with N = 20"]["met"]
+    # an experiment that did not run gives no line
+    assert handover_goals({"cycle_hz": 10.0})[0]["met"] is False
+    assert len(handover_goals({"cycle_hz": 10.0})) == 1
