@@ -24,9 +24,13 @@
 - IK: DE (paper / with Gauss-Newton polish) vs mink Jacobian IK on the first 20 grasps.
 - Cycle rate: the planner's median cycle (N = 20) against the env step, same processes.
 
-Prints markdown, writes ``--json`` (layout of issue 10) and figures (task error vs time with
-switches; success vs speed) next to it. Jobs run in ``--workers`` processes and are cached
-under ``--out`` (resume).
+Prints markdown, ending with issue 10's goals, each ``[met]`` or ``[NOT met]`` with its numbers
+(:func:`baselines.planner_benchmark.handover_goals`: Table 1 success >= 95 %, the planner's
+success above every baseline's on the same trials, Table 2's error and Table 3's switches
+falling on every object, i.e. never rising and lower at the end than at the start, and a cycle
+of at least 30 Hz); writes ``--json`` (layout of issue 10, plus ``"goals"``) and figures (task
+error vs time with switches; success vs speed) next to it. Jobs run in ``--workers`` processes
+and are cached under ``--out`` (resume).
 
 Examples:
     python scripts/bench_handover.py --quick --seed 0 --json runs/bench_handover_quick.json
