@@ -285,7 +285,7 @@ class PushEnv(MujocoEnv, utils.EzPickle):
         self._tracked_prev = np.zeros(7)
 
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
-        # MujocoEnv loads self.fullpath; the gap world edits that scene first (push_worlds).
+        # MujocoEnv loads self.fullpath; the gap world edits that scene first (:mod:`.worlds`).
         model = build_push_model(self.object_spec.scene, self.object_name, self.world)
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
         model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
