@@ -116,8 +116,8 @@ SMALL = LiftBenchConfig(
 
 
 def _learned_cleaning_once(name, train, test, config, wanted, clean_cache):
-    """``learned_predictors`` with the training tracks cleaned once per process for every run of
-    this module (its own cache, keyed by the lift and the object model: cleaning is
+    """``learned_predictors`` with the training tracks cleaned once per process, in the cache it
+    keeps when given none (keyed by the object, the seed and the object model; cleaning is
     deterministic), not once per ``run_object`` call: the cleaning is most of a small run."""
     return learned_predictors(name, train, test, config, wanted)
 
