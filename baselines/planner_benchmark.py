@@ -100,7 +100,11 @@ def run_jobs(
     workers: int = 2,
     progress: Callable[[dict], None] | None = None,
 ) -> list[dict]:
-    """Results in the order of ``jobs``, from the cache where present."""
+    """Results in the order of ``jobs``, from the cache where present.
+
+    Jobs run longest first by their simulated-time bound (episodes x seconds), so the short
+    ones fill the end and no worker idles behind one long job (the longest-processing-time
+    rule)."""
     results: dict[int, dict] = {}
     todo = []
     for i, job in enumerate(jobs):
@@ -122,6 +126,7 @@ def run_jobs(
         if progress:
             progress(result)
 
+    todo.sort(key=lambda item: -len(item[1][5]) * float(item[1][6]))  # stable among equals
     if workers <= 1 or len(todo) <= 1:
         for i, job, path in todo:
             done(i, path, run_job(job))
@@ -256,5 +261,6 @@ def handover_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
     if results.get("cycle_hz") is not None:
         hz = float(results["cycle_hz"])
         rows.append({"goal": f"the planning cycle >= {CYCLE_GOAL_HZ:.0f} Hz with N = 20",
-                     "met": hz >= CYCLE_GOAL_HZ, "detail": f"{hz:.1f} Hz"})  # fmt: skip
+                     "met": hz >= CYCLE_GOAL_HZ,
+                     "detail": f"{hz:.1f} Hz (median `track` cycle)"})  # fmt: skip
     return rows

@@ -454,7 +454,7 @@ class SurfacePoints:
                     "select geoms with geom_group"
                 )
 
-        rot = geometry.as_rotation(model.geom_quat[geoms]).as_matrix()  # (G, 3, 3) geom->body
+        rot = geometry.rotation_matrices(model.geom_quat[geoms])  # (G, 3, 3) geom->body
         pos = np.asarray(model.geom_pos[geoms], dtype=float)  # (G, 3) in the body frame
         inside = [_inside_fn(model, g) for g in geoms]
         pts_all, nrm_all = [], []
@@ -550,7 +550,7 @@ def sphere_point_distances(
     poses, _ = _poses(object_poses)
     points = _points3(points, "points")
     centres = _centres(centres, len(poses))
-    rot = geometry.as_rotation(poses[:, :4]).as_matrix()
+    rot = geometry.rotation_matrices(poses[:, :4])
     sq_points = np.einsum("ki,ki->k", points, points)
     sq = _sq_distances_body(rot, poses[:, 4:], points, sq_points, centres)
     return np.sqrt(sq, out=sq).transpose(0, 2, 1)
@@ -858,7 +858,7 @@ class CollisionChecker:
         if reach.size == 0:
             contact = np.zeros((len(poses), 0), dtype=bool)
             return contact[0] if single and not batched else contact
-        rot = geometry.as_rotation(poses[:, :4]).as_matrix()  # (P, 3, 3) body -> world
+        rot = geometry.rotation_matrices(poses[:, :4])  # (P, 3, 3) body -> world
         local = _to_body(rot, poses[:, 4:], fingers)
         dist, _ = self.surface_tree.query(local.reshape(-1, 3),
                                           distance_upper_bound=float(reach.max()))  # fmt: skip
@@ -870,7 +870,7 @@ class CollisionChecker:
         poses, fingers = _broadcast(poses, fingers)
         n_fingers = fingers.shape[1]
 
-        rot = geometry.as_rotation(poses[:, :4]).as_matrix()  # (P, 3, 3)
+        rot = geometry.rotation_matrices(poses[:, :4])  # (P, 3, 3)
         trans = poses[:, 4:]
         ground = ground_sphere_centres(trans, self.table_height, self.ground_radius)
         centres = np.concatenate([fingers, ground], axis=1)  # (P, N + 1, 3)

@@ -2,7 +2,12 @@
 
 A pose is a vector ``[qw qx qy qz x y z]`` (MuJoCo's scalar-first quaternion order, position in
 metres). Every function accepts arrays with any number of leading axes, ``(..., 7)``, and
-broadcasts them. Rotations are computed with :class:`scipy.spatial.transform.Rotation`.
+broadcasts them. Composition, inversion, point transforms and rotation errors are plain numpy
+quaternion maths (Hamilton product, conjugate, ``v + 2w u x v + 2u x (u x v)``); scipy's
+:class:`~scipy.spatial.transform.Rotation` costs 30-60 us of set-up per call, which was about a
+sixth of the grasp planner's control cycle (tests/test_geometry.py checks these against
+Rotation, MuJoCo and homogeneous matrices). Quaternions are normalised before use, as
+Rotation does; a zero quaternion raises ``ValueError``.
 
 Conventions: a pose ``T^{W,A}`` maps points from frame A to frame W, ``p_W = R p_A + t``.
 ``compose(a, b)`` is ``T^{W,A} T^{A,B}``; ``relative(a, b)`` is ``T^{A,B} = (T^{W,A})^{-1}
@@ -32,6 +37,7 @@ __all__ = [
     "change_to_vector",
     "vector_to_change",
     "quat_to_matrix",
+    "rotation_matrices",
     "quat_multiply",
     "rotvec_to_quat",
     "quat_to_rotvec",
@@ -93,23 +99,44 @@ def align_quaternion_sign(pose: np.ndarray, reference: np.ndarray) -> np.ndarray
     return pose
 
 
+def _unit(quat: np.ndarray) -> np.ndarray:
+    """``(N, 4)`` quaternions scaled to unit norm (a zero one raises, as scipy's Rotation)."""
+    norm = np.sqrt(np.einsum("ij,ij->i", quat, quat))[:, None]
+    if np.any(norm == 0.0):
+        raise ValueError("pose has a zero quaternion [qw qx qy qz]; it is not a rotation")
+    return quat / norm
+
+
+def _rotate(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
+    """Rotate ``(N, 3)`` vectors by ``(N, 4)`` unit quaternions ``[w u]``:
+    ``v + 2w (u x v) + 2u x (u x v)``."""
+    w = quat[:, :1]
+    u = quat[:, 1:]
+    ux, uy, uz = u[:, 0], u[:, 1], u[:, 2]
+    vx, vy, vz = vec[:, 0], vec[:, 1], vec[:, 2]
+    c = np.stack([uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx], axis=1)  # u x v
+    cx, cy, cz = c[:, 0], c[:, 1], c[:, 2]
+    cc = np.stack([uy * cz - uz * cy, uz * cx - ux * cz, ux * cy - uy * cx], axis=1)
+    return vec + 2.0 * (w * c + cc)
+
+
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``T^{W,A} T^{A,B}``: ``(..., 7) x (..., 7) -> (..., 7)``, broadcast over leading axes."""
     a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
     fa, shape = _flat(a)
     fb, _ = _flat(b)
-    ra, rb = as_rotation(fa[:, :4]), as_rotation(fb[:, :4])
-    quat = (ra * rb).as_quat(scalar_first=True)
-    pos = fa[:, 4:] + ra.apply(fb[:, 4:])
+    qa = _unit(fa[:, :4])
+    quat = quat_multiply(qa, _unit(fb[:, :4]))
+    pos = fa[:, 4:] + _rotate(qa, fb[:, 4:])
     return np.concatenate([quat, pos], axis=-1).reshape(*shape, 7)
 
 
 def inverse(a: np.ndarray) -> np.ndarray:
     """``(T^{W,A})^{-1} = T^{A,W}`` for ``(..., 7)`` poses."""
     fa, shape = _flat(a)
-    inv = as_rotation(fa[:, :4]).inv()
-    pos = -inv.apply(fa[:, 4:])
-    return np.concatenate([inv.as_quat(scalar_first=True), pos], axis=-1).reshape(*shape, 7)
+    conj = _unit(fa[:, :4]) * np.array([1.0, -1.0, -1.0, -1.0])
+    pos = -_rotate(conj, fa[:, 4:])
+    return np.concatenate([conj, pos], axis=-1).reshape(*shape, 7)
 
 
 def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -145,7 +172,7 @@ def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
     points = np.asarray(points, dtype=float)
     single = pose.ndim == 1
     fp, _ = _flat(pose)
-    mats = as_rotation(fp[:, :4]).as_matrix()  # (P, 3, 3)
+    mats = rotation_matrices(fp[:, :4])  # (P, 3, 3)
     world = np.einsum("pij,kj->pki", mats, points) + fp[:, None, 4:]
     return world[0] if single else world.reshape(*pose.shape[:-1], *points.shape)
 
@@ -165,9 +192,10 @@ def rotation_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """
     a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
     shape = a.shape[:-1]
-    qa = _flat(a)[0][:, :4]
-    qb = _flat(b)[0][:, :4]
-    angle = (as_rotation(qa).inv() * as_rotation(qb)).magnitude()
+    qa = _unit(_flat(a)[0][:, :4])
+    qb = _unit(_flat(b)[0][:, :4])
+    rel = quat_multiply(qa * np.array([1.0, -1.0, -1.0, -1.0]), qb)  # qa^-1 qb
+    angle = 2.0 * np.arctan2(np.linalg.norm(rel[:, 1:], axis=1), np.abs(rel[:, 0]))
     return angle.reshape(shape)
 
 
@@ -196,6 +224,12 @@ def vector_to_change(vector: np.ndarray) -> np.ndarray:
 # Plain-numpy quaternion maths for the per-step loops of the predictors: scipy's Rotation costs
 # tens of microseconds per call in object set-up, which dominates when one pose is handled at a
 # time. These agree with Rotation (tests/test_geometry.py) and keep the scalar-first order.
+
+
+def rotation_matrices(quat: np.ndarray) -> np.ndarray:
+    """``(N, 3, 3)`` rotation matrices of ``(..., 4)`` quaternions (normalised first; flattened
+    to one stack, as :func:`as_rotation` ``(quat).as_matrix()``)."""
+    return quat_to_matrix(_unit(np.asarray(quat, dtype=float).reshape(-1, 4)))
 
 
 def quat_to_matrix(quat: np.ndarray) -> np.ndarray:

@@ -415,7 +415,7 @@ class DepthScanner:
         ``data`` (after ``mj_forward`` or ``mj_kinematics``)."""
         pose = _pose(camera_pose, "camera_pose")
         rng = np.random.default_rng() if rng is None else rng
-        rotation = geometry.as_rotation(pose[:4]).as_matrix()[0]
+        rotation = geometry.rotation_matrices(pose[:4])[0]
         origin = pose[4:].copy()
         directions = self._rays @ rotation.T  # (R, 3) world
         cam = self.camera

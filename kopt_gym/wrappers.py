@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 
 from kopt_gym.errors import InvalidArgumentError, NotFittedError
-from kopt_gym.geometry import as_rotation, compose, make_pose
+from kopt_gym.geometry import compose, make_pose, rotation_matrices
 
 if TYPE_CHECKING:  # at run time predictors would be a cyclic import (predictors -> kopt_gym)
     from predictors.base import MotionPredictor
@@ -261,7 +261,7 @@ class PredictionObserver(gym.Wrapper):
             sizes[boxed] = aabb[:, 3:]
             types = np.where(boxed, int(mujoco.mjtGeom.mjGEOM_BOX), types)
         world = compose(object_pose, local)  # (G, 7): T^{W,O} T^{O,g}
-        mats = as_rotation(world[:, :4]).as_matrix().reshape(-1, 9)  # (G, 9)
+        mats = rotation_matrices(world[:, :4]).reshape(-1, 9)  # (G, 9)
         return [
             {
                 "type": mujoco.mjtGeom(int(t)),

@@ -22,7 +22,10 @@
 - Table 3: delta_c = 0.2 / 0.4 / 0.6 / 0.8 at N = 20, same tracks.
 - Speed: success and time to the release against object speed for linear, sinusoid, circular.
 - IK: DE (paper / with Gauss-Newton polish) vs mink Jacobian IK on the first 20 grasps.
-- Cycle rate: the planner's median cycle (N = 20) against the env step, same processes.
+- Cycle rate: the median ``track`` cycle (Algorithm 1 proper: IK for all N = 20 hypotheses,
+  selection, planning) of the Table 1 and Table 2 N = 20 episodes, against the env step in
+  the same processes; beside it the median over every cycle of the Table 1 episodes (the
+  approach, close and hold cycles are cheaper), the figure reported before Dec 23.
 
 Prints markdown, ending with issue 10's goals, each ``[met]`` or ``[NOT met]`` with its numbers
 (:func:`baselines.planner_benchmark.handover_goals`: Table 1 success >= 95 %, the planner's
@@ -243,15 +246,27 @@ def main(argv: list[str] | None = None) -> dict:
             lines.append(f"| {motion} | {value} | {100 * cells[value]['success_rate']:.0f} | {t} |")
 
     planner_eps = [e for _, r in by_tag.get("table1", []) for e in r["episodes"]]
-    cycle_ms = env_ms = cycle_hz = None
-    if planner_eps:
-        cycle_ms = float(np.median([e["policy_ms"] for e in planner_eps]))
-        env_ms = float(np.median([e["env_ms"] for e in planner_eps]))
+    track_eps = planner_eps + [e for _, r in by_tag.get("table2:20", []) for e in r["episodes"]]
+    cycle_ms = env_ms = cycle_hz = all_cycle_ms = None
+    track_ms = [e["summary"].get("track_cycle_ms_median") for e in track_eps]
+    track_ms = [t for t in track_ms if t is not None]
+    if track_ms:
+        cycle_ms = float(np.median(track_ms))
         cycle_hz = 1e3 / cycle_ms
-        lines += ["", "## Cycle rate (N = 20, Table 1 episodes)", "",
-                  f"planner cycle {cycle_ms:.1f} ms = **{cycle_hz:.1f} Hz**; env step "
-                  f"{env_ms:.2f} ms in the same processes (cycle / env step = "
-                  f"{cycle_ms / env_ms:.1f})"]  # fmt: skip
+        env_ms = float(np.median([e["env_ms"] for e in track_eps]))
+        if planner_eps:
+            all_cycle_ms = float(np.median([e["policy_ms"] for e in planner_eps]))
+        spread = f"{np.min(track_ms):.1f}-{np.max(track_ms):.1f}"
+        lines += ["", "## Cycle rate (N = 20)", "",
+                  f"`track` cycles (Algorithm 1 proper), median over {len(track_ms)} Table 1 and "
+                  f"Table 2 episodes: {cycle_ms:.1f} ms = **{cycle_hz:.1f} Hz** (episode medians "
+                  f"{spread} ms); env step {env_ms:.2f} ms in the same processes (cycle / env "
+                  f"step = {cycle_ms / env_ms:.1f})"]  # fmt: skip
+        if all_cycle_ms is not None:
+            lines.append(
+                f"\nevery cycle of the Table 1 episodes (approach, close and hold "
+                f"included): {all_cycle_ms:.1f} ms = {1e3 / all_cycle_ms:.1f} Hz"
+            )
     ik = ik_comparison(seed=args.seed) if "ik" in sections else {}
     if ik:
         lines += ["", "## IK: DE vs Jacobian (mink), approach + grip waypoints of 20 grasps", "",
@@ -268,6 +283,7 @@ def main(argv: list[str] | None = None) -> dict:
     out = {"table1": table1, "table1_overall": table1_overall, "table2": table2,
            "table3": table3, "speed": speed,
            "cycle_hz": cycle_hz, "env_step_ms": env_ms, "cycle_ms": cycle_ms,
+           "cycle_ms_all_phases": all_cycle_ms,
            "baselines": baselines, "ik": ik,
            "settings": {"seed": args.seed, "quick": quick, "episodes": episodes,
                         "baseline_episodes": base_episodes, "track_seconds": track_seconds,

@@ -168,3 +168,47 @@ def test_batched_matrix_to_quaternion_matches_scipy():
     expected = rotations.as_quat(scalar_first=True)
     np.testing.assert_allclose(np.abs(np.sum(quat * expected, axis=1)), 1.0, atol=1e-12)
     assert np.all(quat[:, 0] >= 0)
+
+
+def test_person_distance_agrees_with_a_float64_reference_inside_and_outside():
+    """The float32 per-coordinate SDF of the person's hand against the primitives' textbook
+    distances in float64 (segment distance minus radius; box SDF), on points from inside the
+    palm to 20 cm away."""
+    checker = make_arm_checker("can")
+    grip = geometry.inverse(checker.hand_in_object)  # object frame -> grip frame
+    rng = np.random.default_rng(4)
+    centre = np.mean([g.a for g in checker.person], axis=0)
+    in_grip = centre + rng.normal(0, 0.08, (2000, 3))
+    in_object = geometry.transform_points(geometry.inverse(grip), in_grip)
+    expected = np.full(len(in_grip), np.inf)
+    for g in checker.person:
+        a = np.asarray(g.a, dtype=float)
+        if g.kind == "capsule":
+            ab = np.asarray(g.b, dtype=float) - a
+            t = np.clip((in_grip - a) @ ab / (ab @ ab), 0, 1)
+            d = np.linalg.norm(in_grip - (a + t[:, None] * ab), axis=1) - g.size[0]
+        else:
+            q = np.abs(in_grip - a) - np.asarray(g.size)
+            d = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
+        expected = np.minimum(expected, d)
+    got = checker.person_distance(in_object)
+    assert got.dtype == np.float64 and (expected < 0).sum() > 20
+    np.testing.assert_allclose(got, expected, atol=1e-6)
+
+
+def test_collision_query_reuses_a_given_forward_pass(scene):
+    """``check(..., frames=kinematics.joint_frames(q))`` gives exactly the clearances of a
+    check that runs its own forward pass; a kinematics of another arm is refused."""
+    model, kinematics = scene
+    checker = make_arm_checker("can", kinematics=kinematics)
+    assert checker.kinematics is kinematics
+    q, opening = _random_configurations(kinematics, 64, seed=5)
+    pose = np.array([1.0, 0, 0, 0, 0.6, 0.0, 1.0])
+    own = checker.check(q, pose, opening)
+    shared = checker.check(q, pose, opening, frames=kinematics.joint_frames(q, opening))
+    for a, b in zip(own, shared, strict=True):
+        np.testing.assert_array_equal(a, b)
+    other = build_scene("can")
+    other.body_pos[model.body(kinematics.bodies[2]).id] += [0.0, 0.0, 0.05]
+    with pytest.raises(InvalidArgumentError, match="kinematics"):
+        make_arm_checker("can", kinematics=ArmKinematics(other, ROBOT_PREFIX))

@@ -187,7 +187,7 @@ def _jaw_slab(local: np.ndarray, pads: PadGeometry) -> np.ndarray:
 
 def _to_tool(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Object-frame points ``(K, 3)`` in tool frames ``(C, 7)``: ``(C, K, 3)``."""
-    rot = geometry.as_rotation(poses[:, :4]).as_matrix()  # (C, 3, 3)
+    rot = geometry.rotation_matrices(poses[:, :4])  # (C, 3, 3)
     return (points[None] - poses[:, None, 4:]) @ rot  # = einsum("cji,ckj->cki"), BLAS-batched
 
 
@@ -197,7 +197,7 @@ def _contact_features(
     """Per pad (left +y, right -y): ``(Q, 5)`` features of the contact points of all
     candidates and ``(Q,)`` the candidate each belongs to."""
     local = _to_tool(poses, features.points)  # (C, K, 3)
-    rot = geometry.as_rotation(poses[:, :4]).as_matrix()
+    rot = geometry.rotation_matrices(poses[:, :4])
     normals = features.normals @ rot  # (C, K, 3) in the tool frames
     tangents = features.tangents @ rot
     slab = _jaw_slab(local, pads)
@@ -245,7 +245,7 @@ def _fit_jaws(poses: np.ndarray, features: SurfaceFeatures, pads: PadGeometry):
     centred = local[..., 1] - middle[:, None]
     palm = (local[..., 2] < pads.palm_z) & (local[..., 2] > pads.palm_z - 0.05)
     palm &= (np.abs(local[..., 0]) < 0.03) & (np.abs(centred) < MAX_OPENING / 2 + 0.012)
-    rot = geometry.as_rotation(poses[:, :4]).as_matrix()  # (C, 3, 3)
+    rot = geometry.rotation_matrices(poses[:, :4])  # (C, 3, 3)
     normal_y = rot[:, :, 1] @ features.normals.T  # (C, K) along the jaw
     cos = math.cos(ANTIPODAL_ANGLE)
     sides = []

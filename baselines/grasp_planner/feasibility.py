@@ -60,7 +60,7 @@ def gripper_spheres(
     tool = kinematics.tool_pose(q, opening)[0]
     body = checker.spheres.body
     mine = body >= HAND_BODY
-    rot = geometry.as_rotation(tool[:4]).as_matrix()[0]
+    rot = geometry.rotation_matrices(tool[:4])[0]
     local = (centres[mine] - tool[4:]) @ rot  # R^T (c - t)
     return local, checker.spheres.radius[mine], body[mine] == HAND_BODY
 
@@ -68,7 +68,7 @@ def gripper_spheres(
 def _clearances(poses, spheres, radii, hand, checker):
     """Object clearance of the hand spheres and person clearance of all gripper spheres, for
     tool poses ``(C, 7)`` in the object frame: ``(C,)`` each."""
-    rot = geometry.as_rotation(poses[:, :4]).as_matrix()  # (C, 3, 3)
+    rot = geometry.rotation_matrices(poses[:, :4])  # (C, 3, 3)
     points = np.einsum("cij,sj->csi", rot, spheres) + poses[:, None, 4:]  # (C, S, 3)
     flat = points.reshape(-1, 3)
     obj = (checker.object_distance(flat).reshape(points.shape[:2]) - radii)[:, hand]

@@ -197,7 +197,8 @@ class DifferentialEvolutionIK:
         n_problems, n_pop = q.shape[:2]
         flat = q.reshape(-1, 7)
         open_flat = np.repeat(openings, n_pop)
-        tool = self.kinematics.tool_pose(flat, open_flat).reshape(n_problems, n_pop, 7)
+        frames = self.kinematics.joint_frames(flat, open_flat)  # one pass for tool and spheres
+        tool = self.kinematics.tool_from_frames(*frames).reshape(n_problems, n_pop, 7)
         error = task_space_error(targets[:, None], tool, s.a, s.length_unit)
         cost = error.copy()
         if s.limit_weight > 0 and s.limit_margin > 0:
@@ -206,7 +207,9 @@ class DifferentialEvolutionIK:
             cost += s.limit_weight * np.sum(near**2, axis=-1)
         collides = np.zeros((n_problems, n_pop), dtype=bool)
         if self.checker is not None and object_pose is not None:
-            clearance = self.checker.check(flat, object_pose, open_flat, person=person)
+            shared = frames if self.checker.kinematics is self.kinematics else None
+            clearance = self.checker.check(flat, object_pose, open_flat, person=person,
+                                           frames=shared)  # fmt: skip
             obj = clearance.object
             fingers_out = np.repeat(arm_only, n_pop)
             obj_min = np.where(fingers_out, obj[:, list(ARM_LINKS)].min(axis=1), obj.min(axis=1))
@@ -378,23 +381,16 @@ class DifferentialEvolutionIK:
         moved = moved.reshape(n, 7, 7)
         w_pos = math.sqrt(1.0 - s.a) / s.length_unit
         w_rot = math.sqrt(s.a / 8.0)
-        rot = geometry.as_rotation(tool[:, :4])
+        conj = tool[:, :4] * np.array([1.0, -1.0, -1.0, -1.0])  # R^T as a quaternion (G, 4)
         # residual r = [w_pos (p_d - p), w_rot rotvec(R_d R^T)]  (G, 6)
-        r_rot = (geometry.as_rotation(targets[:, :4]) * rot.inv()).as_rotvec()
+        r_rot = geometry.quat_to_rotvec(geometry.quat_multiply(targets[:, :4], conj))
         residual = np.concatenate([w_pos * (targets[:, 4:] - tool[:, 4:]), w_rot * r_rot], 1)
         d_pos = (moved[..., 4:] - tool[:, None, 4:]) / h  # (G, 7, 3)
-        d_rot = geometry.as_rotation(moved[..., :4].reshape(-1, 4)) * Rotation_repeat(rot, 7)
-        d_rot = d_rot.as_rotvec().reshape(n, 7, 3) / h
+        d_rot = geometry.quat_to_rotvec(geometry.quat_multiply(moved[..., :4], conj[:, None])) / h
         jac = np.concatenate([w_pos * d_pos, w_rot * d_rot], axis=2).transpose(0, 2, 1)  # (G,6,7)
         jjt = jac @ jac.transpose(0, 2, 1) + s.polish_damping**2 * np.eye(6)
         step = jac.transpose(0, 2, 1) @ np.linalg.solve(jjt, residual[..., None])
         return np.clip(q + step[..., 0], self.low, self.high)
-
-
-def Rotation_repeat(rotation, times: int):  # noqa: N802
-    """Each rotation of a stack repeated ``times`` times, inverted: for ``R_i R^T`` products."""
-    quats = rotation.inv().as_quat(scalar_first=True)
-    return geometry.as_rotation(np.repeat(quats, times, axis=0))
 
 
 class JacobianIK:

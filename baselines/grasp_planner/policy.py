@@ -46,7 +46,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from baselines.grasp_planner.contact_model import GraspGenerator, default_generator, scan_features
 from baselines.grasp_planner.feasibility import executable_hypotheses
@@ -402,9 +401,8 @@ class GraspPlannerPolicy:
         change = geometry.pose_change(p0, p1)
         scale = (self._time + self.lead - t1) / (t1 - t0)
         scale = min(scale, 3.0)  # never extrapolate further than three tracker periods
-        rotvec = geometry.as_rotation(change[:4]).as_rotvec()[0] * scale
-        ahead = np.concatenate([Rotation.from_rotvec(rotvec).as_quat(scalar_first=True),
-                                change[4:] * scale])  # fmt: skip
+        rotvec = geometry.quat_to_rotvec(change[:4]) * scale
+        ahead = np.concatenate([geometry.rotvec_to_quat(rotvec), change[4:] * scale])
         return geometry.compose(p1, ahead)
 
     def _solve(self, targets, openings, arm_only, object_pose, warm, seeds=None):
@@ -638,9 +636,13 @@ class GraspPlannerPolicy:
         """Switches (global plans, eq. 11), trajectory changes (eq. 10), mean task-space error
         of the followed trajectory while tracking, IK calls, cycle time statistics (s), and
         ``final_phase``: where Algorithm 1 was at the last cycle (``track``, ``approach``,
-        ``close``, ``hold``, ``retreat``; for a failed episode, where it failed)."""
+        ``close``, ``hold``, ``retreat``; for a failed episode, where it failed).
+        ``cycle_ms_*`` cover every cycle (a closed gripper's ``hold`` cycles cost almost
+        nothing); ``track_cycle_ms_median`` only the ``track`` cycles, Algorithm 1 proper
+        (hypothesis update, IK for all N, selection and planning)."""
         track = [r for r in self.records if r["phase"] == "track" and "error" in r]
         cycle = np.array([r["cycle_seconds"] for r in self.records]) if self.records else None
+        tracking = [r["cycle_seconds"] for r in self.records if r["phase"] == "track"]
         return {
             "switches": self.switches,
             "changes": self.selector.changes,
@@ -657,6 +659,8 @@ class GraspPlannerPolicy:
             "final_phase": self.records[-1]["phase"] if self.records else None,
             "cycle_ms_median": None if cycle is None else 1e3 * float(np.median(cycle)),
             "cycle_ms_mean": None if cycle is None else 1e3 * float(np.mean(cycle)),
+            "track_cycles": len(tracking),
+            "track_cycle_ms_median": 1e3 * float(np.median(tracking)) if tracking else None,
         }
 
     def markers(self) -> list[tuple[np.ndarray, str]]:

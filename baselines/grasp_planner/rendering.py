@@ -50,7 +50,7 @@ def gripper_outline(poses: np.ndarray, openings: np.ndarray) -> np.ndarray:
             ]
         )
     local = np.asarray(segments)  # (C, 5, 2, 3)
-    rot = geometry.as_rotation(poses[:, :4]).as_matrix()  # (C, 3, 3)
+    rot = geometry.rotation_matrices(poses[:, :4])  # (C, 3, 3)
     return np.einsum("cij,cspj->cspi", rot, local) + poses[:, None, None, 4:]
 
 
@@ -116,7 +116,7 @@ def _gripper_boxes(pose: np.ndarray, rgba) -> list[dict]:
         ((0.0, -half, (z0 + z1) / 2), (0.004, 0.002, (z1 - z0) / 2)),
         ((0.0, 0.0, z0), (0.004, half, 0.002)),
     ]
-    rot = geometry.as_rotation(pose[:4]).as_matrix()[0]
+    rot = geometry.rotation_matrices(pose[:4])[0]
     return [
         {
             "type": mujoco.mjtGeom.mjGEOM_BOX,

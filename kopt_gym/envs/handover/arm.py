@@ -273,7 +273,9 @@ class ArmKinematics:
             origins.append(pos)
         return frames, origins
 
-    def _tool(self, frames: list[np.ndarray], origins: list[np.ndarray]) -> np.ndarray:
+    def tool_from_frames(self, frames: list[np.ndarray], origins: list[np.ndarray]) -> np.ndarray:
+        """Tool-frame poses ``(B, 7)`` (world) from :meth:`joint_frames`' output, so a caller
+        that also needs the collision spheres runs the recursion once."""
         batch = len(origins[6])
         link7 = frames[6].reshape(-1, 3)
         tool_rot = (link7 @ self._tool_rot_j).reshape(batch, 3, 3)
@@ -288,12 +290,14 @@ class ArmKinematics:
         rotations = np.empty((batch, n, 3, 3))
         for i in range(n):  # body frames R_i = J_i A_i^T
             rotations[:, i] = (frames[i].reshape(-1, 3) @ self._align[i].T).reshape(batch, 3, 3)
-        return FKResult(np.stack(origins, axis=1), rotations, self._tool(frames, origins))
+        return FKResult(
+            np.stack(origins, axis=1), rotations, self.tool_from_frames(frames, origins)
+        )
 
     def tool_pose(self, q: np.ndarray, opening: float | np.ndarray = 0.0) -> np.ndarray:
         """Tool-frame poses ``(B, 7)`` (or ``(7,)`` for one ``(7,)`` vector), world frame."""
         _, single = self._joints(q, opening)
-        tool = self._tool(*self.joint_frames(q, opening))
+        tool = self.tool_from_frames(*self.joint_frames(q, opening))
         return tool[0] if single else tool
 
     def within_limits(self, q: np.ndarray) -> np.ndarray:
@@ -448,14 +452,6 @@ def _box_sdf(points: np.ndarray, half: np.ndarray) -> np.ndarray:
     return outside + np.minimum(q.max(axis=0), 0.0)
 
 
-def _segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distance of points ``(3, N)`` to the segment ``a -> b``."""
-    ab = b - a
-    rel = points - a[:, None]
-    t = np.clip((ab @ rel) / (ab @ ab), 0.0, 1.0)
-    return np.linalg.norm(rel - ab[:, None] * t, axis=0)
-
-
 # Self-collision candidates: chain bodies link1..7 = 0..6 and the fingers 7, 8 (both one joint
 # below link7), at least two joints apart. Sphere pairs that overlap in more than a fifth of
 # random configurations (near a joint, the conservative spheres nearly always touch) or in none
@@ -507,6 +503,14 @@ class ArmCollisionChecker:
         self._boxes = [g for g in self.person if g.kind == "box"]
         if len(self._capsules) + len(self._boxes) != len(self.person):
             raise InvalidArgumentError("person geoms must be boxes or capsules")
+        # float32 (start, direction / |direction|^2, direction, radius) per capsule, for the
+        # per-coordinate arithmetic of _person_sdf
+        self._capsules32 = []
+        for g in self._capsules:
+            a, b = np.asarray(g.a, dtype=float), np.asarray(g.b, dtype=float)
+            ab = b - a
+            self._capsules32.append((a.astype(np.float32), (ab / (ab @ ab)).astype(np.float32),
+                                     ab.astype(np.float32), np.float32(g.size[0])))  # fmt: skip
         # bounding sphere of the person's hand (grip frame), for the broad phase
         corners = [np.asarray(g.a) + np.asarray(g.size) * sign for g in self._boxes
                    for sign in ((1, 1, 1), (-1, -1, -1))]  # fmt: skip
@@ -567,10 +571,13 @@ class ArmCollisionChecker:
         self._object_centre = points.mean(axis=0)
         self._object_radius = float(np.max(np.linalg.norm(points - self._object_centre, axis=1)))
 
-    def sphere_centres(self, q: np.ndarray, opening: float | np.ndarray = 0.0) -> np.ndarray:
+    def sphere_centres(
+        self, q: np.ndarray, opening: float | np.ndarray = 0.0, frames: tuple | None = None
+    ) -> np.ndarray:
         """World centres of the link spheres, laid out ``(3, S, B)`` (coordinate, sphere,
-        configuration: every later step works on contiguous ``(S, B)`` rows)."""
-        frames, origins = self.kinematics.joint_frames(q, opening)
+        configuration: every later step works on contiguous ``(S, B)`` rows). ``frames``:
+        ``kinematics.joint_frames(q, opening)`` if the caller has it already."""
+        frames, origins = self.kinematics.joint_frames(q, opening) if frames is None else frames
         batch = len(origins[0])
         # float32 from here on: 0.1 um resolution at 1 m, half the memory traffic of float64
         out = np.empty((3, len(self.spheres.radius), batch), dtype=np.float32)
@@ -592,12 +599,14 @@ class ArmCollisionChecker:
         opening: float | np.ndarray = 0.0,
         person: bool = True,
         self_collision: bool = True,
+        frames: tuple | None = None,
     ) -> ArmClearance:
         """Clearances of configurations ``q`` ``(B, 7)`` with the object at ``object_pose``
         (``(7,)`` shared or ``(B, 7)``, world) and the person's hand holding it (``person=False``
         after the person has let go). ``self_collision=False`` skips the arm-arm pairs (about a
-        third of the cost; ``self_collision`` is then inf)."""
-        centres = self.sphere_centres(q, opening)  # (3, S, B) float32
+        third of the cost; ``self_collision`` is then inf). ``frames``: the output of
+        ``kinematics.joint_frames(q, opening)``, to reuse a forward pass already made."""
+        centres = self.sphere_centres(q, opening, frames)  # (3, S, B) float32
         n_spheres, batch = centres.shape[1:]
         radius = self._radius32[:, None]  # (S, 1)
         poses = np.asarray(object_pose, dtype=float)
@@ -638,14 +647,23 @@ class ArmCollisionChecker:
         )
 
     def _person_sdf(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance ``(N,)`` of points ``(3, N)`` (the person's grip frame) to the
-        person's hand and forearm."""
-        d = np.full(points.shape[1], np.inf)
-        for g in self._capsules:
-            segment = _segment_distance(points, np.asarray(g.a), np.asarray(g.b))
-            d = np.minimum(d, segment - g.size[0])
+        """Signed distance ``(N,)`` float32 of points ``(3, N)`` (the person's grip frame) to
+        the person's hand and forearm. Per coordinate in float32 (the checker's dtype): a
+        third less time than ``(3, N)`` float64 products and norms, and this runs on several
+        thousand sphere centres per IK generation."""
+        px, py, pz = np.asarray(points, dtype=np.float32)
+        d = np.full(px.shape, np.inf, dtype=np.float32)
+        for a, scaled, ab, radius in self._capsules32:
+            rx, ry, rz = px - a[0], py - a[1], pz - a[2]
+            t = scaled[0] * rx + scaled[1] * ry + scaled[2] * rz  # along the segment, 0..1
+            np.clip(t, 0.0, 1.0, out=t)
+            rx -= ab[0] * t
+            ry -= ab[1] * t
+            rz -= ab[2] * t
+            np.minimum(d, np.sqrt(rx * rx + ry * ry + rz * rz) - radius, out=d)
         for g in self._boxes:
-            d = np.minimum(d, _box_sdf(points - np.asarray(g.a)[:, None], np.asarray(g.size)))
+            local = np.stack([px, py, pz]) - np.asarray(g.a, dtype=np.float32)[:, None]
+            np.minimum(d, _box_sdf(local, np.asarray(g.size)), out=d)
         return d
 
     def person_distance(self, points: np.ndarray) -> np.ndarray:
@@ -655,8 +673,8 @@ class ArmCollisionChecker:
         if points.ndim != 2 or points.shape[1] != 3:
             raise InvalidArgumentError(f"points must be (N, 3), got {points.shape}")
         grip = geometry.inverse(self.hand_in_object)  # object frame -> person's grip frame
-        rot = geometry.as_rotation(grip[:4]).as_matrix()[0]
-        return self._person_sdf((points @ rot.T + grip[4:]).T)
+        rot = geometry.rotation_matrices(grip[:4])[0]
+        return self._person_sdf((points @ rot.T + grip[4:]).T).astype(np.float64)
 
     def object_distance(self, points: np.ndarray) -> np.ndarray:
         """Distance ``(N,)`` (m) of points ``(N, 3)`` (object frame) to the nearest object point."""
@@ -684,9 +702,9 @@ def _to_frame(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
     origin = poses[4:, None, None] if poses.ndim == 1 else poses[:, 4:].T[:, None, :]
     shifted = points - origin.astype(dtype)
     if poses.ndim == 1:
-        rot = geometry.as_rotation(poses[:4]).as_matrix()[0].astype(dtype)
+        rot = geometry.rotation_matrices(poses[:4])[0].astype(dtype)
         return np.tensordot(rot.T, shifted, axes=1)  # R^T (p - t)
-    rot = geometry.as_rotation(poses[:, :4]).as_matrix().astype(dtype)  # (B, 3, 3)
+    rot = geometry.rotation_matrices(poses[:, :4]).astype(dtype)  # (B, 3, 3)
     return np.einsum("bji,jsb->isb", rot, shifted)
 
 
@@ -708,7 +726,10 @@ def _template_checker(object_name: str) -> ArmCollisionChecker:
 
 
 def make_arm_checker(
-    object_name: str, object_points: np.ndarray | None = None, model: mujoco.MjModel | None = None
+    object_name: str,
+    object_points: np.ndarray | None = None,
+    model: mujoco.MjModel | None = None,
+    kinematics: ArmKinematics | None = None,
 ) -> ArmCollisionChecker:
     """The collision query for the handover scene of ``object_name``.
 
@@ -718,6 +739,9 @@ def make_arm_checker(
             points (:func:`objects.object_surface`). A planner passes the scanned cloud.
         model: unused unless given: then its table geom must match the scene's (a check that
             the checker describes the same world as the env that asks for it).
+        kinematics: the caller's kinematics of the same arm (e.g. the env's): the checker then
+            shares it, so an IK can pass one forward pass to both the tool poses and the
+            spheres (``check(..., frames=...)``).
     """
     template = _template_checker(object_name)
     if model is not None:
@@ -725,6 +749,17 @@ def make_arm_checker(
         if not np.allclose(model.geom_pos[table], template.table_centre):
             raise InvalidArgumentError("the model's table differs from the handover scene's")
     checker = copy.copy(template)
+    if kinematics is not None:
+        # the same chain and the same joint frames at a few configurations
+        probe = np.random.default_rng(0).uniform(*template.kinematics.joint_limits.T, (3, 7))
+        ours, theirs = kinematics.joint_frames(probe), template.kinematics.joint_frames(probe)
+        same = kinematics.bodies == template.kinematics.bodies and all(
+            np.allclose(a, b, atol=1e-9) for a, b in zip(ours[0] + ours[1], theirs[0] + theirs[1],
+                                                          strict=True)
+        )  # fmt: skip
+        if not same:
+            raise InvalidArgumentError("kinematics must describe the handover scene's arm")
+        checker.kinematics = kinematics
     if object_points is not None:
         checker.set_object_points(object_points)
     return checker

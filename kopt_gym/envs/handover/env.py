@@ -551,7 +551,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
                     "object_points"
                 )
             object_points = self.object_scan.points
-        return make_arm_checker(self.object_name, object_points, self.model)
+        return make_arm_checker(self.object_name, object_points, self.model, self.arm_kinematics())
 
     def scan(self, rng: np.random.Generator | int | None = None) -> DepthScan:
         """Scan the object now from four viewpoints on the robot's side (sec. 2.2): 0.5 m from
@@ -578,7 +578,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         self.data.eq_active[self._weld] = 0
         start = self._step_count * _CHUNKS
         position, quat = self._mocap_pos[0].copy(), self._mocap_quat[0].copy()
-        down = geometry.as_rotation(quat).as_matrix()[0][:, 2] * -RETRACT_DISTANCE
+        down = geometry.rotation_matrices(quat)[0][:, 2] * -RETRACT_DISTANCE
         n = len(self._hand_pos) - start
         tau = np.arange(1, n + 1) * self._path_dt / RETRACT_TIME
         self._hand_pos[start:] = position + min_jerk(tau)[:, None] * down
