@@ -440,13 +440,22 @@ class GraspGenerator:
         order = np.argsort(-scores)
         order = order[np.isfinite(scores[order])]
         keep: list[int] = []
-        for i in order:  # greedy thinning, best first
-            if keep:
-                d = geometry.position_error(poses[keep], poses[i])
-                a = geometry.rotation_error(poses[keep], poses[i][None].repeat(len(keep), 0))
-                if np.any((d < self.min_separation[0]) & (a < self.min_separation[1])):
+        # greedy thinning, best first: a grip is dropped if a kept one is within min_separation
+        # in position and in angle (angle < t  <=>  |<q_i, q_k>| > cos(t / 2), unit quaternions)
+        quats = poses[:, :4] / np.linalg.norm(poses[:, :4], axis=1, keepdims=True)
+        min_d2 = self.min_separation[0] ** 2
+        min_dot = math.cos(self.min_separation[1] / 2)
+        kept_q = np.empty((len(order), 4))
+        kept_p = np.empty((len(order), 3))
+        for i in order:
+            k = len(keep)
+            if k:
+                d2 = np.sum((kept_p[:k] - poses[i, 4:]) ** 2, axis=1)
+                dot = np.abs(kept_q[:k] @ quats[i])
+                if np.any((d2 < min_d2) & (dot > min_dot)):
                     continue
             keep.append(int(i))
+            kept_q[k], kept_p[k] = quats[i], poses[i, 4:]
             if n is not None and len(keep) >= n:
                 break
         if not keep:

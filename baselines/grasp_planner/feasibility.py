@@ -49,27 +49,31 @@ class FeasibilityReport:
 
 
 def gripper_spheres(
-    kinematics: ArmKinematics, checker: ArmCollisionChecker, opening: float
+    kinematics: ArmKinematics, checker: ArmCollisionChecker, opening: float | np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The gripper's collision spheres in the tool frame at ``opening`` (m): centres ``(S, 3)``,
-    radii ``(S,)`` and whether each belongs to the hand (not a finger) ``(S,)``. The hand and
-    fingers are rigid in the tool frame (the fingers for a given opening), so any arm
-    configuration gives the same answer; the zero configuration is used."""
-    q = np.zeros((1, 7))
-    centres = checker.sphere_centres(q, opening)[:, :, 0].T.astype(float)  # (S_all, 3)
-    tool = kinematics.tool_pose(q, opening)[0]
+    """The gripper's collision spheres in the tool frame at ``opening`` (m): centres ``(S, 3)``
+    (or ``(K, S, 3)`` for ``K`` openings ``(K,)``, one batched forward pass), radii ``(S,)`` and
+    whether each belongs to the hand (not a finger) ``(S,)``. The hand and fingers are rigid in
+    the tool frame (the fingers for a given opening), so any arm configuration gives the same
+    answer; the zero configuration is used."""
+    openings = np.atleast_1d(np.asarray(opening, dtype=float))
+    q = np.zeros((len(openings), 7))
+    centres = checker.sphere_centres(q, openings).transpose(2, 1, 0).astype(float)  # (K, S, 3)
+    tool = kinematics.tool_pose(q, openings)  # (K, 7)
     body = checker.spheres.body
     mine = body >= HAND_BODY
-    rot = geometry.rotation_matrices(tool[:4])[0]
-    local = (centres[mine] - tool[4:]) @ rot  # R^T (c - t)
-    return local, checker.spheres.radius[mine], body[mine] == HAND_BODY
+    rot = geometry.rotation_matrices(tool[:, :4])  # (K, 3, 3)
+    local = (centres[:, mine] - tool[:, None, 4:]) @ rot  # R^T (c - t), row-wise
+    radii, hand = checker.spheres.radius[mine], body[mine] == HAND_BODY
+    return (local[0] if np.ndim(opening) == 0 else local), radii, hand
 
 
 def _clearances(poses, spheres, radii, hand, checker):
     """Object clearance of the hand spheres and person clearance of all gripper spheres, for
-    tool poses ``(C, 7)`` in the object frame: ``(C,)`` each."""
+    tool poses ``(C, 7)`` in the object frame with their gripper's spheres ``(C, S, 3)``
+    (tool frame): ``(C,)`` each."""
     rot = geometry.rotation_matrices(poses[:, :4])  # (C, 3, 3)
-    points = np.einsum("cij,sj->csi", rot, spheres) + poses[:, None, 4:]  # (C, S, 3)
+    points = np.einsum("cij,csj->csi", rot, spheres) + poses[:, None, 4:]  # (C, S, 3)
     flat = points.reshape(-1, 3)
     obj = (checker.object_distance(flat).reshape(points.shape[:2]) - radii)[:, hand]
     person = checker.person_distance(flat).reshape(points.shape[:2]) - radii
@@ -92,33 +96,21 @@ def executable_hypotheses(
     local = hypotheses.local.copy()  # (C, m, 7)
     openings = hypotheses.openings
     steps = np.arange(0.0, max_backoff + 1e-9, BACKOFF_STEP)
-    cache: dict[float, tuple] = {}
-    shift = np.full(len(local), np.nan)
-    person_ok = np.ones(len(local), dtype=bool)
-    for opening in np.unique(openings[:, -1]):
-        key = float(opening)
-        if key not in cache:
-            cache[key] = gripper_spheres(kinematics, checker, key)
-        spheres, radii, hand = cache[key]
-        rows = np.flatnonzero(openings[:, -1] == opening)
-        grip = local[rows, -1]
-        # every back-off distance of every grip in one query: (C, D, 7)
-        trials = backed_off(grip[:, None].repeat(len(steps), 1), steps[None].repeat(len(rows), 0))
-        obj, person = _clearances(trials.reshape(-1, 7), spheres, radii, hand, checker)
-        obj, person = obj.reshape(len(rows), -1), person.reshape(len(rows), -1)
-        clear = obj >= margin
-        first = np.where(clear.any(axis=1), clear.argmax(axis=1), -1)
-        shift[rows] = np.where(first >= 0, steps[np.maximum(first, 0)], np.nan)
-        at = np.maximum(first, 0)
-        person_ok[rows] = person[np.arange(len(rows)), at] >= person_margin
-    for opening in np.unique(openings[:, 0]):  # the approach waypoint, open gripper
-        key = float(opening)
-        if key not in cache:
-            cache[key] = gripper_spheres(kinematics, checker, key)
-        spheres, radii, hand = cache[key]
-        rows = np.flatnonzero(openings[:, 0] == opening)
-        _, person = _clearances(local[rows, 0], spheres, radii, hand, checker)
-        person_ok[rows] &= person >= person_margin
+    n_steps = len(steps)
+    # every back-off distance of every grip in one query: (C, D, 7), each with its own opening
+    grip_spheres, radii, hand = gripper_spheres(kinematics, checker, openings[:, -1])
+    trials = backed_off(local[:, -1][:, None].repeat(n_steps, 1), steps[None].repeat(len(local), 0))
+    obj, person = _clearances(trials.reshape(-1, 7), grip_spheres.repeat(n_steps, axis=0), radii,
+                              hand, checker)  # fmt: skip
+    obj, person = obj.reshape(len(local), -1), person.reshape(len(local), -1)
+    clear = obj >= margin
+    first = np.where(clear.any(axis=1), clear.argmax(axis=1), -1)
+    shift = np.where(first >= 0, steps[np.maximum(first, 0)], np.nan)
+    person_ok = person[np.arange(len(local)), np.maximum(first, 0)] >= person_margin
+    # the approach waypoint, open gripper
+    approach_spheres, _, _ = gripper_spheres(kinematics, checker, openings[:, 0])
+    _, person = _clearances(local[:, 0], approach_spheres, radii, hand, checker)
+    person_ok &= person >= person_margin
     into_object = np.isnan(shift)
     feasible = ~into_object & person_ok
     moved = feasible & (shift > 0)
