@@ -262,5 +262,5 @@ def handover_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
         hz = float(results["cycle_hz"])
         rows.append({"goal": f"the planning cycle >= {CYCLE_GOAL_HZ:.0f} Hz with N = 20",
                      "met": hz >= CYCLE_GOAL_HZ,
-                     "detail": f"{hz:.1f} Hz (median `track` cycle)"})  # fmt: skip
+                     "detail": f"{hz:.1f} Hz (the slower median `track` cycle)"})  # fmt: skip
     return rows

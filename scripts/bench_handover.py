@@ -23,9 +23,10 @@
 - Speed: success and time to the release against object speed for linear, sinusoid, circular.
 - IK: DE (paper / with Gauss-Newton polish) vs mink Jacobian IK on the first 20 grasps.
 - Cycle rate: the median ``track`` cycle (Algorithm 1 proper: IK for all N = 20 hypotheses,
-  selection, planning) of the Table 1 and Table 2 N = 20 episodes, against the env step in
-  the same processes; beside it the median over every cycle of the Table 1 episodes (the
-  approach, close and hold cycles are cheaper), the figure reported before Dec 23.
+  selection, planning) of the Table 1 episodes and of Table 2's N = 20 episodes (continuous
+  tracking), the slower of the two judged, against the env step in the same processes; beside
+  it the median over every cycle of the Table 1 episodes (the approach, close and hold cycles
+  are cheaper), the figure reported before Dec 23.
 
 Prints markdown, ending with issue 10's goals, each ``[met]`` or ``[NOT met]`` with its numbers
 (:func:`baselines.planner_benchmark.handover_goals`: Table 1 success >= 95 %, the planner's
@@ -246,26 +247,31 @@ def main(argv: list[str] | None = None) -> dict:
             lines.append(f"| {motion} | {value} | {100 * cells[value]['success_rate']:.0f} | {t} |")
 
     planner_eps = [e for _, r in by_tag.get("table1", []) for e in r["episodes"]]
-    track_eps = planner_eps + [e for _, r in by_tag.get("table2:20", []) for e in r["episodes"]]
+    table2_eps = [e for _, r in by_tag.get("table2:20", []) for e in r["episodes"]]
+    # the median track cycle of each experiment (episode medians); the goal takes the slower
+    track_ms = {}
+    for name, eps in (("Table 1", planner_eps), ("Table 2, N = 20", table2_eps)):
+        values = [e["summary"].get("track_cycle_ms_median") for e in eps]
+        values = [v for v in values if v is not None]
+        if values:
+            track_ms[name] = (float(np.median(values)), min(values), max(values), len(values))
     cycle_ms = env_ms = cycle_hz = all_cycle_ms = None
-    track_ms = [e["summary"].get("track_cycle_ms_median") for e in track_eps]
-    track_ms = [t for t in track_ms if t is not None]
     if track_ms:
-        cycle_ms = float(np.median(track_ms))
+        cycle_ms = max(v[0] for v in track_ms.values())
         cycle_hz = 1e3 / cycle_ms
-        env_ms = float(np.median([e["env_ms"] for e in track_eps]))
+        env_ms = float(np.median([e["env_ms"] for e in planner_eps + table2_eps]))
+        lines += ["", "## Cycle rate (N = 20)", "",
+                  "`track` cycles (Algorithm 1 proper: IK for all N, selection, planning), median "
+                  "of the episodes' medians:"]  # fmt: skip
+        lines += [f"- {name}: {m:.1f} ms = {1e3 / m:.1f} Hz ({lo:.1f}-{hi:.1f} ms, {n} episodes)"
+                  for name, (m, lo, hi, n) in track_ms.items()]  # fmt: skip
+        lines.append(f"- the slower: **{cycle_hz:.1f} Hz**; env step {env_ms:.2f} ms in the same "
+                     f"processes (cycle / env step = {cycle_ms / env_ms:.1f})")  # fmt: skip
         if planner_eps:
             all_cycle_ms = float(np.median([e["policy_ms"] for e in planner_eps]))
-        spread = f"{np.min(track_ms):.1f}-{np.max(track_ms):.1f}"
-        lines += ["", "## Cycle rate (N = 20)", "",
-                  f"`track` cycles (Algorithm 1 proper), median over {len(track_ms)} Table 1 and "
-                  f"Table 2 episodes: {cycle_ms:.1f} ms = **{cycle_hz:.1f} Hz** (episode medians "
-                  f"{spread} ms); env step {env_ms:.2f} ms in the same processes (cycle / env "
-                  f"step = {cycle_ms / env_ms:.1f})"]  # fmt: skip
-        if all_cycle_ms is not None:
             lines.append(
-                f"\nevery cycle of the Table 1 episodes (approach, close and hold "
-                f"included): {all_cycle_ms:.1f} ms = {1e3 / all_cycle_ms:.1f} Hz"
+                f"- every cycle of the Table 1 episodes (approach, close and hold included): "
+                f"{all_cycle_ms:.1f} ms = {1e3 / all_cycle_ms:.1f} Hz"
             )
     ik = ik_comparison(seed=args.seed) if "ik" in sections else {}
     if ik:
@@ -284,6 +290,7 @@ def main(argv: list[str] | None = None) -> dict:
            "table3": table3, "speed": speed,
            "cycle_hz": cycle_hz, "env_step_ms": env_ms, "cycle_ms": cycle_ms,
            "cycle_ms_all_phases": all_cycle_ms,
+           "cycle_ms_track": {name: v[0] for name, v in track_ms.items()},
            "baselines": baselines, "ik": ik,
            "settings": {"seed": args.seed, "quick": quick, "episodes": episodes,
                         "baseline_episodes": base_episodes, "track_seconds": track_seconds,
