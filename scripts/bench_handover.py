@@ -248,16 +248,10 @@ def main(argv: list[str] | None = None) -> dict:
 
     planner_eps = [e for _, r in by_tag.get("table1", []) for e in r["episodes"]]
     table2_eps = [e for _, r in by_tag.get("table2:20", []) for e in r["episodes"]]
-    # the median track cycle of each experiment (episode medians); the goal takes the slower
-    track_ms = {}
-    for name, eps in (("Table 1", planner_eps), ("Table 2, N = 20", table2_eps)):
-        values = [e["summary"].get("track_cycle_ms_median") for e in eps]
-        values = [v for v in values if v is not None]
-        if values:
-            track_ms[name] = (float(np.median(values)), min(values), max(values), len(values))
+    track_ms = _track_cycles({"Table 1": planner_eps, "Table 2, N = 20": table2_eps})
     cycle_ms = env_ms = cycle_hz = all_cycle_ms = None
     if track_ms:
-        cycle_ms = max(v[0] for v in track_ms.values())
+        cycle_ms = max(v[0] for v in track_ms.values())  # the goal takes the slower
         cycle_hz = 1e3 / cycle_ms
         env_ms = float(np.median([e["env_ms"] for e in planner_eps + table2_eps]))
         lines += ["", "## Cycle rate (N = 20)", "",
@@ -305,6 +299,18 @@ def main(argv: list[str] | None = None) -> dict:
         with atomic_path(args.json, suffix=".json") as tmp:
             tmp.write_text(json.dumps(to_jsonable(out), indent=1))
         _figures(by_tag, speed, args.json.with_suffix(""), args.seed)
+    return out
+
+
+def _track_cycles(groups: dict[str, list[dict]]) -> dict[str, tuple[float, float, float, int]]:
+    """Per group of planner episodes: the median, lowest and highest of the episodes' median
+    ``track`` cycle (ms) and how many episodes had one (groups without any are left out)."""
+    out = {}
+    for name, eps in groups.items():
+        values = [e["summary"].get("track_cycle_ms_median") for e in eps if "summary" in e]
+        values = [v for v in values if v is not None]
+        if values:
+            out[name] = (float(np.median(values)), min(values), max(values), len(values))
     return out
 
 

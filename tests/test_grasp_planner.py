@@ -406,6 +406,25 @@ def test_a_short_handover_of_a_slowly_moving_can_succeeds():
     assert 0 < summary["ik_calls"] <= summary["cycles"]
     assert summary["task_error"] is not None and summary["task_error"] >= 0
     assert summary["final_phase"] == "hold"  # it ended holding the released can
+    # the track cycles (Algorithm 1 proper) are a subset, and dearer than the hold cycles
+    assert 0 < summary["track_cycles"] < summary["cycles"]
+    assert summary["track_cycle_ms_median"] > summary["cycle_ms_median"]
+
+
+def test_bench_handover_cycle_rate_takes_each_experiments_median_track_cycle():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import bench_handover
+
+    def ep(ms):
+        return {"summary": {"track_cycle_ms_median": ms}}
+
+    groups = {"Table 1": [ep(10.0), ep(12.0), ep(None), ep(30.0)],
+              "Table 2, N = 20": [ep(25.0), ep(27.0)], "empty": [ep(None)]}  # fmt: skip
+    rows = bench_handover._track_cycles(groups)
+    assert rows == {"Table 1": (12.0, 10.0, 30.0, 3), "Table 2, N = 20": (26.0, 25.0, 27.0, 2)}
 
 
 def test_fig6_markers_are_drawn_in_the_frame():
