@@ -53,8 +53,9 @@ def _flat(pose: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
         raise ValueError(
             f"pose must have a last axis of size 7 [qw qx qy qz x y z], got shape {pose.shape}"
         )
-    # A writable copy: scipy's Rotation.apply (Cython) rejects read-only buffers such as
-    # np.broadcast_to views, and warns on the overlapping views np.broadcast_arrays returns.
+    # A contiguous, writable copy: inputs may be read-only or overlapping broadcast views
+    # (np.broadcast_to / np.broadcast_arrays), and scipy's Rotation (still behind as_rotation
+    # and the change vectors) rejects read-only buffers.
     return np.array(pose.reshape(-1, 7)), pose.shape[:-1]
 
 
