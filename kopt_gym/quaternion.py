@@ -1,9 +1,11 @@
 """Batched rotation and pose maths that run on numpy arrays and torch tensors alike.
 
-:mod:`kopt_gym.geometry` (scipy ``Rotation``) is the project's reference for poses; this module
-is for the places it does not suit: a per-step estimator loop, where scipy's object creation
-costs more than the maths at batch 1, and training, where the pose update must be
-differentiable (torch autograd). Every function takes ``(..., 4)`` scalar-first unit
+:mod:`kopt_gym.geometry` (validated shapes, normalised quaternions) is the project's pose API;
+this module is for the places it does not suit: training, where the pose update must be
+differentiable (torch autograd), and a per-step estimator loop at batch 1. Since Dec 23 geometry
+also computes in numpy, with explicit formulas that agree with these to about 1e-15; merging the
+two changes the last bits, which changes the grasp planner's hypotheses episode by episode, so
+it waits for a benchmark rerun. Every function takes ``(..., 4)`` scalar-first unit
 quaternions ``[w x y z]`` / ``(..., 7)`` poses ``[qw qx qy qz x y z]`` with any leading axes and
 returns the type it was given (numpy in, numpy out; torch in, torch out, differentiable).
 ``tests/test_quaternion.py`` checks it against scipy.
