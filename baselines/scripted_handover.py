@@ -29,7 +29,6 @@ import dataclasses
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from kopt_gym import geometry
 from kopt_gym.envs.handover import robot
@@ -239,11 +238,7 @@ class ScriptedHandoverPolicy:
             return pose
         change = geometry.pose_change(previous, pose)  # over one step, object frame
         scale = self.lead / self.dt
-        rotvec = geometry.as_rotation(change[:4]).as_rotvec()[0] * scale
-        ahead = np.concatenate(
-            [Rotation.from_rotvec(rotvec).as_quat(scalar_first=True), change[4:] * scale]
-        )
-        return geometry.compose(pose, ahead)
+        return geometry.compose(pose, geometry.scale_change(change, scale))
 
     def _nearest_grasp(self, object_pose: np.ndarray, tool: np.ndarray) -> int:
         candidates = geometry.compose(object_pose[None], self.grasps)

@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
-from kopt_gym import geometry
+from kopt_gym import geometry, quaternion
 from kopt_gym.errors import InvalidArgumentError
 
 __all__ = [
@@ -674,7 +674,7 @@ class LinkSpheres:
         if self._at_origin:  # spheres at the link origins: no rotation needed (and exact)
             return pos
         # (..., M, 3, 3): one matrix per link (K of them), gathered per sphere
-        rot = geometry.quat_to_matrix(poses[..., :4])[..., self.link_of_sphere, :, :]
+        rot = quaternion.to_matrix(poses[..., :4])[..., self.link_of_sphere, :, :]
         return pos + np.einsum("...ij,...j->...i", rot, self.offsets)
 
     def per_link(self, values: np.ndarray) -> np.ndarray:

@@ -2,12 +2,12 @@
 
 A pose is a vector ``[qw qx qy qz x y z]`` (MuJoCo's scalar-first quaternion order, position in
 metres). Every function accepts arrays with any number of leading axes, ``(..., 7)``, and
-broadcasts them. Composition, inversion, point transforms and rotation errors are plain numpy
-quaternion maths (Hamilton product, conjugate, ``v + 2w u x v + 2u x (u x v)``); scipy's
-:class:`~scipy.spatial.transform.Rotation` costs 30-60 us of set-up per call, which was about a
-sixth of the grasp planner's control cycle (tests/test_geometry.py checks these against
-Rotation, MuJoCo and homogeneous matrices). Quaternions are normalised before use, as
-Rotation does; a zero quaternion raises ``ValueError``.
+broadcasts them. This module validates and normalises; the arithmetic is
+:mod:`kopt_gym.quaternion`'s kernels (scipy's :class:`~scipy.spatial.transform.Rotation` costs
+30-60 us of set-up per call, which was about a sixth of the grasp planner's control cycle;
+tests/test_geometry.py checks these functions against Rotation, MuJoCo and homogeneous
+matrices). Quaternions are normalised before use, as Rotation does; a zero quaternion raises
+``ValueError``.
 
 Conventions: a pose ``T^{W,A}`` maps points from frame A to frame W, ``p_W = R p_A + t``.
 ``compose(a, b)`` is ``T^{W,A} T^{A,B}``; ``relative(a, b)`` is ``T^{A,B} = (T^{W,A})^{-1}
@@ -19,6 +19,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from kopt_gym import quaternion as Q
+
 __all__ = [
     "IDENTITY_POSE",
     "as_rotation",
@@ -28,6 +30,7 @@ __all__ = [
     "relative",
     "pose_change",
     "apply_change",
+    "scale_change",
     "transform_points",
     "align_quaternion_sign",
     "position_error",
@@ -36,11 +39,7 @@ __all__ = [
     "normalize",
     "change_to_vector",
     "vector_to_change",
-    "quat_to_matrix",
     "rotation_matrices",
-    "quat_multiply",
-    "rotvec_to_quat",
-    "quat_to_rotvec",
     "fit_rigid_motion",
 ]
 
@@ -54,8 +53,7 @@ def _flat(pose: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:
             f"pose must have a last axis of size 7 [qw qx qy qz x y z], got shape {pose.shape}"
         )
     # A contiguous, writable copy: inputs may be read-only or overlapping broadcast views
-    # (np.broadcast_to / np.broadcast_arrays), and scipy's Rotation (still behind as_rotation
-    # and the change vectors) rejects read-only buffers.
+    # (np.broadcast_to / np.broadcast_arrays), and compose / inverse normalise in place.
     return np.array(pose.reshape(-1, 7)), pose.shape[:-1]
 
 
@@ -108,36 +106,20 @@ def _unit(quat: np.ndarray) -> np.ndarray:
     return quat / norm
 
 
-def _rotate(quat: np.ndarray, vec: np.ndarray) -> np.ndarray:
-    """Rotate ``(N, 3)`` vectors by ``(N, 4)`` unit quaternions ``[w u]``:
-    ``v + 2w (u x v) + 2u x (u x v)``."""
-    w = quat[:, :1]
-    u = quat[:, 1:]
-    ux, uy, uz = u[:, 0], u[:, 1], u[:, 2]
-    vx, vy, vz = vec[:, 0], vec[:, 1], vec[:, 2]
-    c = np.stack([uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx], axis=1)  # u x v
-    cx, cy, cz = c[:, 0], c[:, 1], c[:, 2]
-    cc = np.stack([uy * cz - uz * cy, uz * cx - ux * cz, ux * cy - uy * cx], axis=1)
-    return vec + 2.0 * (w * c + cc)
-
-
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``T^{W,A} T^{A,B}``: ``(..., 7) x (..., 7) -> (..., 7)``, broadcast over leading axes."""
     a, b = np.broadcast_arrays(np.asarray(a, float), np.asarray(b, float))
     fa, shape = _flat(a)
     fb, _ = _flat(b)
-    qa = _unit(fa[:, :4])
-    quat = quat_multiply(qa, _unit(fb[:, :4]))
-    pos = fa[:, 4:] + _rotate(qa, fb[:, 4:])
-    return np.concatenate([quat, pos], axis=-1).reshape(*shape, 7)
+    fa[:, :4], fb[:, :4] = _unit(fa[:, :4]), _unit(fb[:, :4])
+    return Q.compose(fa, fb).reshape(*shape, 7)
 
 
 def inverse(a: np.ndarray) -> np.ndarray:
     """``(T^{W,A})^{-1} = T^{A,W}`` for ``(..., 7)`` poses."""
     fa, shape = _flat(a)
-    conj = _unit(fa[:, :4]) * np.array([1.0, -1.0, -1.0, -1.0])
-    pos = -_rotate(conj, fa[:, 4:])
-    return np.concatenate([conj, pos], axis=-1).reshape(*shape, 7)
+    fa[:, :4] = _unit(fa[:, :4])
+    return Q.inverse(fa).reshape(*shape, 7)
 
 
 def relative(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -157,6 +139,14 @@ def pose_change(previous: np.ndarray, current: np.ndarray) -> np.ndarray:
 def apply_change(pose: np.ndarray, change: np.ndarray) -> np.ndarray:
     """Apply a body-frame pose change: ``T^{W,X_{t+1}} = T^{W,X_t} T^{X_t,X_{t+1}}``."""
     return compose(pose, change)
+
+
+def scale_change(change: np.ndarray, factor: float) -> np.ndarray:
+    """A ``(7,)`` body-frame pose change ``factor`` times as large: its rotation vector and its
+    translation scaled (a constant-velocity extrapolation over ``factor`` periods)."""
+    change = np.asarray(change, dtype=float)
+    rotvec = Q.to_rotvec(_unit(change[None, :4]))[0] * factor
+    return np.concatenate([Q.from_rotvec(rotvec), change[4:] * factor])
 
 
 def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -195,9 +185,7 @@ def rotation_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     shape = a.shape[:-1]
     qa = _unit(_flat(a)[0][:, :4])
     qb = _unit(_flat(b)[0][:, :4])
-    rel = quat_multiply(qa * np.array([1.0, -1.0, -1.0, -1.0]), qb)  # qa^-1 qb
-    angle = 2.0 * np.arctan2(np.linalg.norm(rel[:, 1:], axis=1), np.abs(rel[:, 0]))
-    return angle.reshape(shape)
+    return Q.angle_between(qa, qb).reshape(shape)
 
 
 def change_to_vector(change: np.ndarray) -> np.ndarray:
@@ -207,7 +195,7 @@ def change_to_vector(change: np.ndarray) -> np.ndarray:
     within 1e-4, no q / -q sign); inverse :func:`vector_to_change`.
     """
     fc, shape = _flat(change)
-    rotvec = as_rotation(fc[:, :4]).as_rotvec()
+    rotvec = Q.to_rotvec(_unit(fc[:, :4]))
     return np.concatenate([rotvec, fc[:, 4:]], axis=-1).reshape(*shape, 6)
 
 
@@ -217,71 +205,14 @@ def vector_to_change(vector: np.ndarray) -> np.ndarray:
     if v.shape[-1] != 6:
         raise ValueError(f"vector must have a last axis of size 6 [rotvec t], got {v.shape}")
     flat = v.reshape(-1, 6)
-    quat = Rotation.from_rotvec(flat[:, :3]).as_quat(scalar_first=True)
-    quat = np.where(quat[:, :1] < 0.0, -quat, quat)
+    quat = Q.canonical(Q.from_rotvec(flat[:, :3]))
     return np.concatenate([quat, flat[:, 3:]], axis=-1).reshape(*v.shape[:-1], 7)
-
-
-# Plain-numpy quaternion maths for the per-step loops of the predictors: scipy's Rotation costs
-# tens of microseconds per call in object set-up, which dominates when one pose is handled at a
-# time. These agree with Rotation (tests/test_geometry.py) and keep the scalar-first order.
 
 
 def rotation_matrices(quat: np.ndarray) -> np.ndarray:
     """``(N, 3, 3)`` rotation matrices of ``(..., 4)`` quaternions (normalised first; flattened
     to one stack, as :func:`as_rotation` ``(quat).as_matrix()``)."""
-    return quat_to_matrix(_unit(np.asarray(quat, dtype=float).reshape(-1, 4)))
-
-
-def quat_to_matrix(quat: np.ndarray) -> np.ndarray:
-    """``(..., 4)`` unit quaternions ``[w x y z]`` to ``(..., 3, 3)`` rotation matrices."""
-    q = np.asarray(quat, dtype=float)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    out = np.empty((*q.shape[:-1], 3, 3))
-    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    out[..., 0, 1] = 2 * (x * y - w * z)
-    out[..., 0, 2] = 2 * (x * z + w * y)
-    out[..., 1, 0] = 2 * (x * y + w * z)
-    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    out[..., 1, 2] = 2 * (y * z - w * x)
-    out[..., 2, 0] = 2 * (x * z - w * y)
-    out[..., 2, 1] = 2 * (y * z + w * x)
-    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    return out
-
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a b`` of ``(..., 4)`` scalar-first quaternions."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ], axis=-1)  # fmt: skip
-
-
-def rotvec_to_quat(rotvec: np.ndarray) -> np.ndarray:
-    """``(..., 3)`` rotation vectors (rad) to ``(..., 4)`` unit quaternions with ``w >= 0``."""
-    v = np.asarray(rotvec, dtype=float)
-    angle = np.linalg.norm(v, axis=-1, keepdims=True)
-    half = 0.5 * angle
-    # sin(a/2)/a, with its Taylor series near 0
-    scale = np.where(angle > 1e-6, np.sin(half) / np.where(angle > 1e-6, angle, 1.0),
-                     0.5 - angle * angle / 48.0)  # fmt: skip
-    return np.concatenate([np.cos(half), scale * v], axis=-1)
-
-
-def quat_to_rotvec(quat: np.ndarray) -> np.ndarray:
-    """``(..., 4)`` unit quaternions to ``(..., 3)`` rotation vectors (rad, angle <= pi)."""
-    q = np.asarray(quat, dtype=float)
-    q = np.where(q[..., :1] < 0.0, -q, q)
-    sin_half = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(sin_half, q[..., :1])
-    scale = np.where(sin_half > 1e-9, angle / np.where(sin_half > 1e-9, sin_half, 1.0), 2.0)
-    return scale * q[..., 1:]
+    return Q.to_matrix(_unit(np.asarray(quat, dtype=float).reshape(-1, 4)))
 
 
 def fit_rigid_motion(before: np.ndarray, after: np.ndarray) -> np.ndarray:
@@ -310,6 +241,6 @@ def fit_rigid_motion(before: np.ndarray, after: np.ndarray) -> np.ndarray:
     d = np.ones((len(p), 3))
     d[:, 2] = np.where(sign == 0.0, 1.0, sign)
     rot = np.einsum("nji,nj,nkj->nik", vt, d, u)  # V diag(d) U^T
-    out[:, :4] = Rotation.from_matrix(rot).as_quat(scalar_first=True)
+    out[:, :4] = Q.from_matrix(rot)
     out[:, 4:] = q_mean - np.einsum("nij,nj->ni", rot, p_mean)
     return out

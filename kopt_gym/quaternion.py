@@ -1,13 +1,20 @@
-"""Batched rotation and pose maths that run on numpy arrays and torch tensors alike.
+"""The project's quaternion kernels: batched rotation and pose maths on numpy arrays and torch
+tensors alike.
 
-:mod:`kopt_gym.geometry` (validated shapes, normalised quaternions) is the project's pose API;
-this module is for the places it does not suit: training, where the pose update must be
-differentiable (torch autograd), and a per-step estimator loop at batch 1. Since Dec 23 geometry
-also computes in numpy, with explicit formulas that agree with these to about 1e-15; merging the
-two changes the last bits, which changes the grasp planner's hypotheses episode by episode, so
-it waits for a benchmark rerun. Every function takes ``(..., 4)`` scalar-first unit
-quaternions ``[w x y z]`` / ``(..., 7)`` poses ``[qw qx qy qz x y z]`` with any leading axes and
-returns the type it was given (numpy in, numpy out; torch in, torch out, differentiable).
+The package's quaternion arithmetic is written once, here: :mod:`kopt_gym.geometry` (the pose
+API: validated shapes, normalised quaternions, broadcasting) calls these kernels, and so do the
+collision checker, the kinematic optimiser, the KDE predictor, the arm's and the hand's forward
+kinematics, the grasp planner and the in-hand estimators (training, where the pose update must
+be differentiable, and a per-step loop at batch 1). Scipy's ``Rotation`` remains for what it
+does and these kernels do not (random rotations, slerp of the person's motions, frames from
+orthogonalised axes, ``align_vectors``, symmetry groups). Rotation matrices and Hamilton
+products are a couple of matrix products with constant tables rather than dozens of
+elementwise operations: at the batch sizes of the hot paths (1 to about 500 rows: one hand,
+a PSO swarm, a DE population over the grasp hypotheses) that is as fast or up to 4x faster
+than elementwise formulas, at 10^4 rows about 2x slower. Every function takes ``(..., 4)``
+scalar-first unit quaternions ``[w x y z]`` / ``(..., 7)`` poses ``[qw qx qy qz x y z]`` with
+any leading axes and returns the type it was given (numpy in, numpy out; torch in, torch out,
+differentiable).
 ``tests/test_quaternion.py`` checks it against scipy.
 
 The continuous 6-D rotation representation is Zhou et al., "On the continuity of rotation
@@ -29,6 +36,7 @@ __all__ = [
     "canonical",
     "to_matrix",
     "to_sixd",
+    "from_matrix",
     "from_rotvec",
     "to_rotvec",
     "angle_between",
@@ -167,6 +175,40 @@ def to_sixd(q):
     """The continuous 6-D representation ``(..., 6)``: the first two columns of ``R(q)``,
     ``[R00 R10 R20 R01 R11 R21]``."""
     return _outer(q) @ _table("sixd", q)
+
+
+def from_matrix(m):
+    """Unit quaternions ``(..., 4)`` with ``w >= 0`` of rotation matrices ``(..., 3, 3)``.
+
+    Shepperd's method: the largest of ``4 w^2, 4 x^2, 4 y^2, 4 z^2`` (``diag`` below) picks the
+    row of ``4 q_k q`` that is normalised, so no branch divides by a small number. No
+    re-orthogonalisation (scipy's ``from_matrix`` does one, several times slower): pass rotation
+    matrices.
+    """
+    xp = _xp(m)
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    tr = m00 + m11 + m22
+    d21, d02, d10 = (
+        m[..., 2, 1] - m[..., 1, 2],
+        m[..., 0, 2] - m[..., 2, 0],
+        m[..., 1, 0] - m[..., 0, 1],
+    )
+    s01, s02, s12 = (
+        m[..., 0, 1] + m[..., 1, 0],
+        m[..., 0, 2] + m[..., 2, 0],
+        m[..., 1, 2] + m[..., 2, 1],
+    )
+    rows = (
+        xp.stack([1 + tr, d21, d02, d10], -1),  # 4 w q
+        xp.stack([d21, 1 + 2 * m00 - tr, s01, s02], -1),  # 4 x q
+        xp.stack([d02, s01, 1 + 2 * m11 - tr, s12], -1),  # 4 y q
+        xp.stack([d10, s02, s12, 1 + 2 * m22 - tr], -1),  # 4 z q
+    )
+    diag = xp.stack([1 + tr, 1 + 2 * m00 - tr, 1 + 2 * m11 - tr, 1 + 2 * m22 - tr], -1)
+    best = xp.argmax(diag, -1)[..., None]
+    q = xp.where(best == 0, rows[0], xp.where(best == 1, rows[1],
+                                              xp.where(best == 2, rows[2], rows[3])))  # fmt: skip
+    return canonical(q / ((q * q).sum(-1)[..., None]) ** 0.5)
 
 
 def from_rotvec(r):

@@ -54,7 +54,6 @@ from predictors.pose_estimator import HandReading, InHandEstimator
 __all__ = [
     "FrameRegressor",
     "pull_towards",
-    "matrix_to_quaternion",
     "symmetry_rotations",
     "nearest_equivalent",
 ]
@@ -62,31 +61,6 @@ __all__ = [
 _VERSION = 1
 _FIELDS = ("joints", "velocities", "targets", "object")
 _LABEL_BLOCK = 500_000  # rows per forward-kinematics call while labelling
-
-
-def matrix_to_quaternion(m: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``(..., 4) [w x y z]`` (``w >= 0``) of rotation matrices ``(..., 3, 3)``
-    (Shepperd's method: the largest of the four squared components sets the branch)."""
-    m = np.asarray(m, dtype=np.float64)
-    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    cands = np.stack(
-        [
-            np.stack([1 + tr, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
-                      m[..., 1, 0] - m[..., 0, 1]], -1),
-            np.stack([m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - tr,
-                      m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
-            np.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0],
-                      1 + 2 * m[..., 1, 1] - tr, m[..., 1, 2] + m[..., 2, 1]], -1),
-            np.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0],
-                      m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - tr], -1),
-        ],
-        -2,
-    )  # fmt: skip  # (..., 4, 4): row k is 4 q_k q, largest where q_k is
-    diag = np.stack([1 + tr, 1 + 2 * m[..., 0, 0] - tr, 1 + 2 * m[..., 1, 1] - tr,
-                     1 + 2 * m[..., 2, 2] - tr], -1)  # fmt: skip  # 4 q_k^2
-    best = np.argmax(diag, axis=-1)[..., None, None]
-    q = np.take_along_axis(cands, np.broadcast_to(best, (*best.shape[:-2], 1, 4)), -2)[..., 0, :]
-    return Q.canonical(q / np.linalg.norm(q, axis=-1, keepdims=True))
 
 
 def _sixd_to_matrix(six):
@@ -451,7 +425,7 @@ class FrameRegressor(InHandEstimator):
         if self.symmetry_axis is not None:
             rot = rot / (np.linalg.norm(rot, axis=-1, keepdims=True) + 1e-300)
         else:
-            rot = matrix_to_quaternion(_sixd_to_matrix(rot))
+            rot = Q.from_matrix(_sixd_to_matrix(rot))
         if not precision:
             return position, rot
         relative = np.exp(np.clip(out[:, 3 + rd :], -15.0, 15.0)) / self._norm["precision_median"]

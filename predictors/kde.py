@@ -81,7 +81,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.special import logsumexp
 
-from kopt_gym import geometry
+from kopt_gym import geometry, quaternion
 from kopt_gym.collision import CollisionChecker, LinkSpheres
 from kopt_gym.dataset import Trajectory, TrajectoryDataset
 from kopt_gym.envs.push.env import TABLE_HEIGHT, make_push_checker
@@ -380,7 +380,7 @@ class MotionFeatures:
 
     def _frame(self, cur: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Body rotations ``(N, 3, 3)`` of ``cur`` and the feature frame's rotations."""
-        rot = geometry.quat_to_matrix(cur[:, :4])
+        rot = quaternion.to_matrix(cur[:, :4])
         return rot, (rot if self.frame == "object" else self.heading(rot))
 
     def _orientation(self, quat: np.ndarray, rot: np.ndarray) -> np.ndarray:
@@ -393,7 +393,7 @@ class MotionFeatures:
         """``(N, 6)`` change from poses ``a`` to ``b``: the world rotation ``R_b R_a^T`` and the
         world displacement, both expressed in ``frame`` ``(N, 3, 3)``."""
         conj_a = a[:, :4] * np.array([1.0, -1.0, -1.0, -1.0])
-        world = geometry.quat_to_rotvec(geometry.quat_multiply(b[:, :4], conj_a))  # (N, 3)
+        world = quaternion.to_rotvec(quaternion.multiply(b[:, :4], conj_a))  # (N, 3)
         rot = np.einsum("nji,nj->ni", frame, world)
         move = np.einsum("nji,nj->ni", frame, b[:, 4:] - a[:, 4:])
         return np.concatenate([rot, move], axis=1)
@@ -421,7 +421,7 @@ class MotionFeatures:
         if self.frame == "heading":
             frame = self._frame(cur)[1]  # (N, 3, 3)
             turn = (frame @ feature[:, :3, None])[..., 0]  # stacked: as frame @ v per row
-            quat = geometry.quat_multiply(geometry.rotvec_to_quat(turn), cur[:, :4])
+            quat = quaternion.multiply(quaternion.from_rotvec(turn), cur[:, :4])
             move = (frame @ feature[:, 3:, None])[..., 0]
             norm = np.linalg.norm(quat, axis=1, keepdims=True)
             return np.concatenate([quat / norm, cur[:, 4:] + move], axis=1)
@@ -790,7 +790,7 @@ class KDEPredictor(MotionPredictor):
         """(B,) bool: a link sphere touches the object at pose ``cur`` ``(B, 7)``, now or after
         the links' move from ``links`` to ``links_next`` ``(B, K, 7)`` (the per-step switch: the
         checker's touching() without its per-call validation)."""
-        rot = geometry.quat_to_matrix(cur[:, :4])  # (B, 3, 3)
+        rot = quaternion.to_matrix(cur[:, :4])  # (B, 3, 3)
         centres = np.concatenate([self._centres(links), self._centres(links_next)], axis=1)
         body = (centres - cur[:, None, 4:]) @ rot  # R^T (c - p), (B, 2 M, 3)
         nearest = self.checker.surface_tree.query(body.reshape(-1, 3))[0].reshape(len(cur), -1)

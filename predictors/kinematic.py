@@ -41,7 +41,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 from tqdm.auto import tqdm
 
-from kopt_gym import geometry
+from kopt_gym import geometry, quaternion
 from kopt_gym.collision import CollisionChecker, LinkSpheres
 from kopt_gym.errors import InvalidArgumentError
 from predictors.pso import PSOConfig, minimize
@@ -316,41 +316,6 @@ def _unit_quaternion_rows(arr: np.ndarray, name: str) -> np.ndarray:
     return arr
 
 
-def _quadratic_rotation_map() -> np.ndarray:
-    """``(16, 9)`` map from ``q q^T`` (flattened) to the rotation matrix (flattened) of a unit
-    quaternion ``q = [w x y z]``: every entry of the matrix is a quadratic form in ``q``."""
-    w, x, y, z = range(4)
-    entries = (  # (row, col): [(coefficient, i, j)] with the term coefficient * q_i q_j
-        [(1, w, w), (1, x, x), (-1, y, y), (-1, z, z)],
-        [(2, x, y), (-2, w, z)],
-        [(2, x, z), (2, w, y)],
-        [(2, x, y), (2, w, z)],
-        [(1, w, w), (-1, x, x), (1, y, y), (-1, z, z)],
-        [(2, y, z), (-2, w, x)],
-        [(2, x, z), (-2, w, y)],
-        [(2, y, z), (2, w, x)],
-        [(1, w, w), (-1, x, x), (-1, y, y), (1, z, z)],
-    )
-    out = np.zeros((16, 9))
-    for k, terms in enumerate(entries):
-        for coef, i, j in terms:
-            out[4 * i + j, k] += coef
-    return out
-
-
-_ROTATION_MAP = _quadratic_rotation_map()
-
-
-def _rotation_matrices(q: np.ndarray) -> np.ndarray:
-    """``(P, 4)`` unit scalar-first quaternions -> ``(P, 3, 3)`` rotation matrices.
-
-    Two array operations (scipy's ``Rotation`` costs ~10 us per call, a large share of one
-    swarm iteration).
-    """
-    outer = (q[:, :, None] * q[:, None, :]).reshape(len(q), 16)
-    return (outer @ _ROTATION_MAP).reshape(len(q), 3, 3)
-
-
 # OpenBLAS runs a matrix product on several threads once m * n * k reaches 4 * 65536
 # (GEMM_MULTITHREAD_THRESHOLD * SMP_THRESHOLD_MIN). For the swarm's small products waking the
 # other threads costs more than it saves, and on busy cores it stalls for a scheduler tick:
@@ -367,31 +332,6 @@ def _matmul(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> np.ndarray:
     for start in range(0, a.shape[0], rows):
         np.matmul(a[start : start + rows], b, out=out[start : start + rows])
     return out
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of two scalar-first quaternions ``(4,)``."""
-    return np.concatenate(
-        [[a[0] * b[0] - a[1:] @ b[1:]], a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:])]
-    )
-
-
-def _compose(pose: np.ndarray, change: np.ndarray, rot: np.ndarray) -> np.ndarray:
-    """:func:`kopt_gym.geometry.compose` of two ``(7,)`` unit-quaternion poses, ``rot`` the
-    rotation matrix of ``pose`` (without scipy's per-call overhead)."""
-    return np.concatenate([_quat_mul(pose[:4], change[:4]), pose[4:] + rot @ change[4:]])
-
-
-def _invert(change: np.ndarray) -> np.ndarray:
-    """:func:`kopt_gym.geometry.inverse` of a ``(7,)`` unit-quaternion pose."""
-    rot = _rotation_matrices(change[None, :4])[0]
-    return np.concatenate([change[:1], -change[1:4], -(rot.T @ change[4:])])
-
-
-def _pose_change(previous: np.ndarray, current: np.ndarray) -> np.ndarray:
-    """:func:`kopt_gym.geometry.pose_change` of two ``(7,)`` unit-quaternion poses."""
-    inv = _invert(previous)
-    return _compose(inv, current, _rotation_matrices(inv[None, :4])[0])
 
 
 def _shrink_factors() -> np.ndarray:
@@ -606,7 +546,7 @@ class KinematicOptimizer:
     def _scene(self, pose: np.ndarray, fingers: np.ndarray) -> _Scene:
         """All points of one pose against the fingers and the ground: two small products with
         the per-point features (see :meth:`_objective`, here for the identity correction)."""
-        rot = _rotation_matrices(pose[None, :4])[0]
+        rot = quaternion.to_matrix(pose[:4])
         centres = (fingers - pose[4:]) @ rot  # (N, 3) finger centres in the body frame
         up = rot[2]  # world z in the body frame
         coef_g = np.concatenate(
@@ -886,7 +826,7 @@ class KinematicOptimizer:
                 )
             coef_f, gap_f, inside_f, coef_g, clear, scratch = buffers[n]
             gap_pairs = gap_f  # (Q, P) on the sparse path
-            rot_t = _rotation_matrices(x[:, :4])  # (P, 3, 3) of the corrections
+            rot_t = quaternion.to_matrix(x[:, :4])  # (P, 3, 3) of the corrections
             trans = x[:, 4:]  # (P, 3) in O_t
             height = base_height + trans @ up  # (P,) height of O'_t above the table
             pen = np.zeros(n) if capsule_term is None else capsule_term(rot_t, trans)
@@ -1016,7 +956,7 @@ class KinematicOptimizer:
         quat = np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * axis / sin_angle])
         quat = np.clip(quat, self.lower[:4], self.upper[:4])  # a partial turn if beyond the box
         quat /= np.linalg.norm(quat)
-        w = _rotation_matrices(quat[None])[0].T @ up  # world z in the rotated body frame
+        w = quaternion.to_matrix(quat).T @ up  # world z in the rotated body frame
         s = self._points @ w
         clear = (pose[6] - self._table) + s + (self._sq_points - s * s) * self._half_inv_r
         return np.concatenate([quat, (_EXIT_EPS - float(clear.min())) * up])
@@ -1194,7 +1134,7 @@ class KinematicOptimizer:
         if pred is not None:
             # Back to where the motion started: O_t T = O_{t-1} for T = (T^pred)^-1, and the
             # rotation part of that alone (undoes a rotation jump of the tracker).
-            back = geometry.canonical(_invert(pred))
+            back = geometry.canonical(quaternion.inverse(pred))
             candidates.append(np.stack([back, np.concatenate([back[:4], [0.0, 0.0, 0.0]])]))
         if warm is not None:
             candidates.append(geometry.canonical(warm)[None])
@@ -1219,7 +1159,7 @@ class KinematicOptimizer:
         if self.config.polish:
             best, best_cost, n_polish = self._shrink(objective, best, best_cost, lower, upper)
         correction = _unit_quaternion_rows(best, "correction")
-        corrected = _unit_quaternion_rows(_compose(pose, correction, scene.rot), "pose")
+        corrected = _unit_quaternion_rows(quaternion.compose(pose, correction), "pose")
         after = self._scene(corrected, fingers)
         return CorrectionResult(
             pose=corrected,
@@ -1277,7 +1217,7 @@ class KinematicOptimizer:
         cleaned_unit = unit[0]  # the cleaned previous frame, unit quaternion
         warm = None
         for t in frames:
-            pred = None if t == 0 else _pose_change(cleaned_unit, unit[t])
+            pred = None if t == 0 else quaternion.relative(cleaned_unit, unit[t])
             result = self.correct(track[t], fingers[t], pred, warm_start=warm)
             cleaned[t] = result.pose
             cleaned_unit = unit[t] if not result.optimized else result.pose

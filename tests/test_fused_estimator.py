@@ -15,7 +15,6 @@ from kopt_gym.envs.shadow_hand.pairs import PairDataset, PairMetadata, PairWrite
 from kopt_gym.errors import InvalidArgumentError, NotFittedError
 from predictors.frame_regressor import (
     FrameRegressor,
-    matrix_to_quaternion,
     nearest_equivalent,
     pull_towards,
     symmetry_rotations,
@@ -87,15 +86,6 @@ def cube_dataset(tmp_path_factory):
     path = tmp_path_factory.mktemp("fused") / "cube.h5"
     with PairDataset.open(_write(path, determined_pairs(60, group="O"), 60)) as ds:
         yield ds
-
-
-def test_matrix_to_quaternion_matches_scipy_on_every_branch():
-    rots = Rotation.random(500, random_state=0)
-    special = Rotation.from_rotvec([[np.pi, 0, 0], [0, np.pi, 0], [0, 0, np.pi], [0, 0, 0]])
-    for r in (rots, special):
-        q = matrix_to_quaternion(r.as_matrix())
-        ref = Q.canonical(r.as_quat(scalar_first=True))
-        assert np.allclose(np.abs((q * ref).sum(-1)), 1.0, atol=1e-9)
 
 
 def test_pull_towards_moves_the_share_asked_and_keeps_the_spin():

@@ -475,25 +475,6 @@ def test_make_pose_broadcasting():
         geometry.make_pose(random_quats(rng, (2,)), np.zeros((3, 3)))
 
 
-def test_numpy_quaternion_helpers_agree_with_scipy():
-    from scipy.spatial.transform import Rotation
-
-    a, b = Rotation.random(50, random_state=3), Rotation.random(50, random_state=4)
-    qa, qb = a.as_quat(scalar_first=True), b.as_quat(scalar_first=True)
-    np.testing.assert_allclose(geometry.quat_to_matrix(qa), a.as_matrix(), atol=1e-12)
-    product = geometry.quat_multiply(qa, qb)
-    expected = (a * b).as_quat(scalar_first=True)
-    signs = np.sign(np.sum(product * expected, axis=1, keepdims=True))
-    np.testing.assert_allclose(product * signs, expected, atol=1e-12)
-    np.testing.assert_allclose(geometry.quat_to_rotvec(qa), a.as_rotvec(), atol=1e-12)
-    np.testing.assert_allclose(geometry.quat_to_rotvec(-qa), a.as_rotvec(), atol=1e-12)
-    back = geometry.rotvec_to_quat(a.as_rotvec())
-    np.testing.assert_allclose(np.abs(np.sum(back * qa, axis=1)), 1.0, atol=1e-12)
-    tiny = np.array([1e-9, -2e-9, 0.0])
-    np.testing.assert_allclose(geometry.quat_to_rotvec(geometry.rotvec_to_quat(tiny)), tiny,
-                               atol=1e-18)  # fmt: skip
-
-
 def test_change_vectors_round_trip():
     rng = np.random.default_rng(0)
     vectors = np.column_stack([rng.normal(0, 0.3, (20, 3)), rng.normal(0, 0.01, (20, 3))])
@@ -521,3 +502,18 @@ def test_fit_rigid_motion_recovers_a_known_motion_and_translates_under_three_poi
     np.testing.assert_allclose(two[:, 4:], (after[:, :2] - before[:, :2]).mean(axis=1))
     with pytest.raises(ValueError, match=r"\(N, M, 3\)"):
         geometry.fit_rigid_motion(before[0], after[0])
+
+
+def test_scale_change_extrapolates_at_constant_velocity():
+    """Twice a body-frame change turns by its rotation applied twice and moves twice its
+    translation (rotation vector and translation scaled apart); once is itself; zero is none."""
+    rng = np.random.default_rng(5)
+    change = geometry.make_pose(random_quats(rng, ()), np.zeros(3))
+    change[:4] = geometry.canonical(change)[:4]
+    np.testing.assert_allclose(geometry.canonical(geometry.scale_change(change, 2.0))[:4],
+                               geometry.canonical(geometry.compose(change, change))[:4],
+                               atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(geometry.scale_change(change, 1.0), change, atol=1e-12)
+    np.testing.assert_allclose(geometry.scale_change(change, 0.0), geometry.IDENTITY_POSE)
+    moved = np.r_[change[:4], 0.01, -0.02, 0.03]
+    np.testing.assert_allclose(geometry.scale_change(moved, 3.0)[4:], [0.03, -0.06, 0.09])

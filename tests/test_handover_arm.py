@@ -155,21 +155,6 @@ def test_collision_query_follows_the_object_pose_and_uses_the_given_cloud(scene)
         make_arm_checker("can", np.zeros((0, 3)))
 
 
-def test_batched_matrix_to_quaternion_matches_scipy():
-    from scipy.spatial.transform import Rotation
-
-    from kopt_gym.envs.handover.arm import _matrices_to_quats
-
-    rotations = Rotation.random(2000, random_state=0)
-    # include the four branches' worst cases: near-identity and half turns about each axis
-    special = Rotation.from_rotvec(np.pi * np.eye(3) * 0.999999)
-    rotations = Rotation.concatenate([rotations, special, Rotation.identity(1)])
-    quat = _matrices_to_quats(rotations.as_matrix())
-    expected = rotations.as_quat(scalar_first=True)
-    np.testing.assert_allclose(np.abs(np.sum(quat * expected, axis=1)), 1.0, atol=1e-12)
-    assert np.all(quat[:, 0] >= 0)
-
-
 def test_person_distance_agrees_with_a_float64_reference_inside_and_outside():
     """The float32 per-coordinate SDF of the person's hand against the primitives' textbook
     distances in float64 (segment distance minus radius; box SDF), on points from inside the

@@ -169,23 +169,6 @@ def test_shrunk_box_keeps_every_correction_that_beats_the_seed(checkers):
         assert np.abs(x[cheaper, 4:]).sum(axis=1).max() > 0.2 * bound  # not a vacuous bound
 
 
-def test_fast_pose_helpers_match_geometry():
-    rng = np.random.default_rng(4)
-    poses = geometry.normalize(
-        np.concatenate([rng.normal(size=(20, 4)), rng.normal(size=(20, 3))], 1)
-    )
-    poses[:5, :4] *= -1.0  # both quaternion hemispheres
-    rot = kinematic._rotation_matrices(poses[:, :4])
-    np.testing.assert_allclose(rot, geometry.as_rotation(poses[:, :4]).as_matrix(), atol=1e-12)
-    for a, b in zip(poses[:10], poses[10:], strict=True):
-        ra = geometry.as_rotation(a[:4]).as_matrix()[0]
-        np.testing.assert_allclose(kinematic._compose(a, b, ra), geometry.compose(a, b), atol=1e-12)
-        np.testing.assert_allclose(kinematic._invert(a), geometry.inverse(a), atol=1e-12)
-        np.testing.assert_allclose(
-            kinematic._pose_change(a, b), geometry.pose_change(a, b), atol=1e-12
-        )
-
-
 # ------------------------------------------------------------------ corrections
 
 

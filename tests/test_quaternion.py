@@ -8,7 +8,6 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from kopt_gym import geometry
 from kopt_gym import quaternion as Q
 
 RNG = np.random.default_rng(0)
@@ -43,10 +42,9 @@ def test_rotation_vectors_match_scipy_including_tiny_angles():
                                atol=1e-10)  # fmt: skip
 
 
-def test_angles_match_geometry():
-    pa, pb = geometry.make_pose(QA, V), geometry.make_pose(QB, V)
-    np.testing.assert_allclose(Q.angle_between(QA, QB), geometry.rotation_error(pa, pb),
-                               atol=1e-9)  # fmt: skip
+def test_angles_match_scipy():
+    np.testing.assert_allclose(Q.angle_between(QA, QB), (A.inv() * B).magnitude(), atol=1e-9)
+    assert Q.angle_between(QA[0], QA[0]) < 1e-11  # the 1e-24 inside the square root: 1e-12 rad
     np.testing.assert_allclose(Q.angle_between(QA, -QA), 0, atol=1e-7)
     # a spin about the axis costs nothing; a tilt costs its angle; end to end is symmetric
     spin = Rotation.from_rotvec([0, 0, 1.3]).as_quat(scalar_first=True)
@@ -58,15 +56,38 @@ def test_angles_match_geometry():
     assert Q.axis_angle_between(ident, flip, (0, 0, 1), head_tail=False) == pytest.approx(np.pi)
 
 
-def test_pose_products_match_geometry():
-    pa, pb = geometry.make_pose(QA, V), geometry.make_pose(QB, -V)
+def test_pose_products_match_scipy():
+    pa, pb = np.concatenate([QA, V], 1), np.concatenate([QB, -V], 1)
+
+    def pose(r: Rotation, t):
+        return np.concatenate([r.as_quat(scalar_first=True), t], 1)
+
     for ours, ref in (
-        (Q.compose(pa, pb), geometry.compose(pa, pb)),
-        (Q.inverse(pa), geometry.inverse(pa)),
-        (Q.relative(pa, pb), geometry.relative(pa, pb)),
+        (Q.compose(pa, pb), pose(A * B, V + A.apply(-V))),
+        (Q.inverse(pa), pose(A.inv(), -A.inv().apply(V))),
+        (Q.relative(pa, pb), pose(A.inv() * B, A.inv().apply(-V - V))),
     ):
         np.testing.assert_allclose(ours[:, 4:], ref[:, 4:], atol=1e-12)
         np.testing.assert_allclose(Q.canonical(ours[:, :4]), Q.canonical(ref[:, :4]), atol=1e-12)
+
+
+def test_matrices_to_quaternions_on_every_branch():
+    """Shepperd's four branches: random rotations, half turns about each axis (w = 0, one of
+    x, y, z largest) and the identity; ``w >= 0``; leading axes kept."""
+    special = Rotation.from_rotvec(np.pi * np.eye(3) * np.array([[1.0], [0.999999], [1.0]]))
+    for r in (Rotation.random(2000, rng=0), special, Rotation.identity(2)):
+        q = Q.from_matrix(r.as_matrix())
+        np.testing.assert_allclose(np.abs((q * r.as_quat(scalar_first=True)).sum(-1)), 1.0,
+                                   atol=1e-12)  # fmt: skip
+        assert np.all(q[:, 0] >= 0)
+    assert Q.from_matrix(np.broadcast_to(np.eye(3), (2, 5, 3, 3))).shape == (2, 5, 4)
+    np.testing.assert_allclose(Q.from_matrix(Q.to_matrix(QA)), Q.canonical(QA), atol=1e-12)
+
+
+def test_tiny_rotation_vectors_round_trip():
+    tiny = np.array([1e-9, -2e-9, 0.0])
+    np.testing.assert_allclose(Q.to_rotvec(Q.from_rotvec(tiny)), tiny, atol=1e-18)
+    np.testing.assert_allclose(Q.to_rotvec(-Q.from_rotvec(tiny)), tiny, atol=1e-18)
 
 
 def test_torch_gives_the_numpy_values():
@@ -77,6 +98,7 @@ def test_torch_gives_the_numpy_values():
         (Q.from_rotvec, (V,)),
         (Q.to_rotvec, (QA,)),
         (Q.angle_between, (QA, QB)),
+        (Q.from_matrix, (A.as_matrix(),)),
     ):
         ours = fn(*(torch.as_tensor(a) for a in args))
         assert isinstance(ours, torch.Tensor)

@@ -28,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from baselines.grasp_planner.task_space import DEFAULT_A, DEFAULT_LENGTH_UNIT, task_space_error
-from kopt_gym import geometry
+from kopt_gym import geometry, quaternion
 from kopt_gym.envs.handover.arm import ArmCollisionChecker, ArmKinematics
 from kopt_gym.errors import InvalidArgumentError
 
@@ -383,10 +383,10 @@ class DifferentialEvolutionIK:
         w_rot = math.sqrt(s.a / 8.0)
         conj = tool[:, :4] * np.array([1.0, -1.0, -1.0, -1.0])  # R^T as a quaternion (G, 4)
         # residual r = [w_pos (p_d - p), w_rot rotvec(R_d R^T)]  (G, 6)
-        r_rot = geometry.quat_to_rotvec(geometry.quat_multiply(targets[:, :4], conj))
+        r_rot = quaternion.to_rotvec(quaternion.multiply(targets[:, :4], conj))
         residual = np.concatenate([w_pos * (targets[:, 4:] - tool[:, 4:]), w_rot * r_rot], 1)
         d_pos = (moved[..., 4:] - tool[:, None, 4:]) / h  # (G, 7, 3)
-        d_rot = geometry.quat_to_rotvec(geometry.quat_multiply(moved[..., :4], conj[:, None])) / h
+        d_rot = quaternion.to_rotvec(quaternion.multiply(moved[..., :4], conj[:, None])) / h
         jac = np.concatenate([w_pos * d_pos, w_rot * d_rot], axis=2).transpose(0, 2, 1)  # (G,6,7)
         jjt = jac @ jac.transpose(0, 2, 1) + s.polish_damping**2 * np.eye(6)
         step = jac.transpose(0, 2, 1) @ np.linalg.solve(jjt, residual[..., None])

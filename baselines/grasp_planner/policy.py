@@ -401,9 +401,7 @@ class GraspPlannerPolicy:
         change = geometry.pose_change(p0, p1)
         scale = (self._time + self.lead - t1) / (t1 - t0)
         scale = min(scale, 3.0)  # never extrapolate further than three tracker periods
-        rotvec = geometry.quat_to_rotvec(change[:4]) * scale
-        ahead = np.concatenate([geometry.rotvec_to_quat(rotvec), change[4:] * scale])
-        return geometry.compose(p1, ahead)
+        return geometry.compose(p1, geometry.scale_change(change, scale))
 
     def _solve(self, targets, openings, arm_only, object_pose, warm, seeds=None):
         self.ik_calls += 1

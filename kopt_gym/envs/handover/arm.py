@@ -38,7 +38,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
 from scipy.spatial.transform import Rotation
 
-from kopt_gym import geometry
+from kopt_gym import geometry, quaternion
 from kopt_gym.collision import SurfacePoints
 from kopt_gym.envs.handover import robot
 from kopt_gym.envs.handover.objects import check_object, object_surface
@@ -61,45 +61,6 @@ __all__ = [
     "SELF_PAIR_CANDIDATES",
     "make_arm_checker",
 ]
-
-
-def _quat_to_matrix(quat: np.ndarray) -> np.ndarray:
-    out = np.empty(9)
-    mujoco.mju_quat2Mat(out, np.asarray(quat, dtype=float))
-    return out.reshape(3, 3)
-
-
-def _matrices_to_quats(matrices: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(B, 3, 3)`` -> unit quaternions ``(B, 4)`` [w x y z] with w >= 0.
-
-    Shepperd's method, vectorised: each matrix uses the largest of the four candidate
-    denominators (scipy's from_matrix also re-orthogonalises, several times slower)."""
-    m = matrices
-    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    cand = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)  # (B, 4)
-    pick = np.argmax(cand, axis=1)
-    quat = np.empty((len(m), 4))
-    for k in range(4):
-        rows = pick == k
-        if not rows.any():
-            continue
-        r = m[rows]
-        if k == 0:
-            t = np.sqrt(1.0 + tr[rows]) * 2
-            q = [0.25 * t, (r[:, 2, 1] - r[:, 1, 2]) / t, (r[:, 0, 2] - r[:, 2, 0]) / t,
-                 (r[:, 1, 0] - r[:, 0, 1]) / t]  # fmt: skip
-        else:
-            i = k - 1
-            j, n = (i + 1) % 3, (i + 2) % 3
-            t = np.sqrt(1.0 + r[:, i, i] - r[:, j, j] - r[:, n, n]) * 2
-            v = [None, None, None]
-            v[i] = 0.25 * t
-            v[j] = (r[:, j, i] + r[:, i, j]) / t
-            v[n] = (r[:, n, i] + r[:, i, n]) / t
-            q = [(r[:, n, j] - r[:, j, n]) / t, *v]
-        quat[rows] = np.stack(q, axis=1)
-    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
-    return np.where(quat[:, :1] < 0, -quat, quat)
 
 
 class FKResult(NamedTuple):
@@ -165,7 +126,7 @@ class ArmKinematics:
             self._parent.append(-1 if parent == base else index[parent])
             if self._parent[-1] == -1 and parent != base:
                 raise InvalidArgumentError("the arm's chain must hang from its base body")
-            self._offset_rot.append(_quat_to_matrix(model.body_quat[bid]))
+            self._offset_rot.append(quaternion.to_matrix(model.body_quat[bid]))
             self._offset_pos.append(model.body_pos[bid].copy())
             if model.body_jntnum[bid] != 1:
                 raise InvalidArgumentError("every arm body must have exactly one joint")
@@ -187,7 +148,7 @@ class ArmKinematics:
         if model.site_bodyid[site.id] != self.body_ids[6]:
             raise InvalidArgumentError("the tool site must be on link7")
         self.tool_offset = np.concatenate([model.site_quat[site.id], model.site_pos[site.id]])
-        self._tool_rot = _quat_to_matrix(model.site_quat[site.id])
+        self._tool_rot = quaternion.to_matrix(model.site_quat[site.id])
         self._tool_pos = model.site_pos[site.id].copy()
         self._precompute_joint_frames()
 
@@ -280,7 +241,7 @@ class ArmKinematics:
         link7 = frames[6].reshape(-1, 3)
         tool_rot = (link7 @ self._tool_rot_j).reshape(batch, 3, 3)
         tool_pos = origins[6] + (link7 @ self._tool_pos_j).reshape(batch, 3)
-        return np.concatenate([_matrices_to_quats(tool_rot), tool_pos], axis=1)
+        return np.concatenate([quaternion.from_matrix(tool_rot), tool_pos], axis=1)
 
     def forward(self, q: np.ndarray, opening: float | np.ndarray = 0.0) -> FKResult:
         """Forward kinematics of ``q`` ``(B, 7)`` (rad) with gripper opening ``opening`` (m,
@@ -384,7 +345,7 @@ def fit_link_spheres(
             start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
             vertices = np.asarray(model.mesh_vert[start : start + count], dtype=float)
             points = _hull_surface_points(vertices, spacing, rng)
-            points = points @ _quat_to_matrix(model.geom_quat[g]).T + model.geom_pos[g]
+            points = points @ quaternion.to_matrix(model.geom_quat[g]).T + model.geom_pos[g]
             c, r = _slab_spheres(points, max_spheres_per_geom)
             bodies.append(np.full(len(r), index))
             centres.append(c)

@@ -10,7 +10,7 @@ import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
 
-from kopt_gym import geometry
+from kopt_gym import geometry, quaternion
 from kopt_gym.envs.lift import hand
 from kopt_gym.envs.lift.objects import check_object
 from kopt_gym.envs.lift.reference import LiftReference, sample_reference, yaw_of
@@ -397,8 +397,8 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
         target = reference.copy()
         target[4:] += action[:3] * self.max_wrist_offset
         if self.max_wrist_rotation > 0 and np.any(action[3:6]):
-            turn = geometry.rotvec_to_quat(action[3:6] * self.max_wrist_rotation)
-            target[:4] = geometry.quat_multiply(reference[:4], turn)
+            turn = quaternion.from_rotvec(action[3:6] * self.max_wrist_rotation)
+            target[:4] = quaternion.multiply(reference[:4], turn)
         return target
 
     def _set_wrist(self, pose: np.ndarray) -> None:

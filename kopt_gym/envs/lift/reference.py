@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from kopt_gym import geometry
+from kopt_gym import geometry, quaternion
 from kopt_gym.envs.handover.motions import min_jerk
 from kopt_gym.envs.lift import hand
 from kopt_gym.envs.lift.objects import LiftObject
@@ -100,7 +100,7 @@ class LiftReference:
 
 def yaw_of(quat: np.ndarray) -> float:
     """Yaw (rad, about world z) of a ``(4,)`` quaternion's x axis."""
-    x_axis = geometry.quat_to_matrix(np.asarray(quat, dtype=float))[..., :, 0]
+    x_axis = quaternion.to_matrix(np.asarray(quat, dtype=float))[..., :, 0]
     return float(math.atan2(x_axis[1], x_axis[0]))
 
 

@@ -11,6 +11,7 @@ import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
 
+from kopt_gym import quaternion
 from kopt_gym.envs.validation import reset_options, validated_vector
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.paths import gymnasium_robotics_assets
@@ -338,7 +339,7 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
             quat, position = pose[:4] / norm, pose[4:]
         else:
             yaw = rng.uniform(-np.pi, np.pi)
-            quat = _quat_multiply(
+            quat = quaternion.multiply(
                 np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]), self._init_object[3:]
             )
             position = self._init_object[:3] + rng.normal(0.0, self.object_position_noise, 3)
@@ -387,10 +388,3 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
         Read from qpos and xpos: after mj_step xpos is that of the step's last mj_forward."""
         object_z = self.data.qpos[self._object_qpos + 2]
         return bool(object_z < self.data.xpos[self._palm_body, 2] - DROP_HEIGHT)
-
-
-def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a b`` of (4,) ``[w x y z]`` quaternions."""
-    out = np.empty(4)
-    mujoco.mju_mulQuat(out, a, b)
-    return out
