@@ -79,6 +79,22 @@ class MotionPredictor(abc.ABC):
             out[t] = self.predict(finger[t])
         return out
 
+    def rollout_errors(
+        self, trajectories: Sequence[Trajectory], reference: str = "tracked"
+    ) -> np.ndarray:
+        """Eq. (10) error ``(N,)`` of one open-loop :meth:`rollout` per trajectory, each started
+        from its tracked frames 0-1, against its ``"tracked"`` or ``"true"`` object poses."""
+        from kopt_gym.metrics import pose_l1_error
+
+        if reference not in ("tracked", "true"):
+            raise InvalidArgumentError(f"reference must be 'tracked' or 'true', got {reference!r}")
+        errors = np.empty(len(trajectories))
+        for i, traj in enumerate(trajectories):
+            ref = traj.tracked_object_pose if reference == "tracked" else traj.object_pose
+            errors[i] = pose_l1_error(ref, self.rollout(traj.tracked_object_pose[:2],
+                                                        traj.finger_pose))  # fmt: skip
+        return errors
+
     def _check_start(self, object_start, finger_start, history: bool = True):
         """Validated :meth:`reset` arguments: object poses ``(H, 7)`` with ``H >= 2`` (the last
         the current frame; exactly ``(2, 7)`` if not ``history``) and ``(2, K, 7)`` link poses,

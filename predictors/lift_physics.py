@@ -42,7 +42,6 @@ from kopt_gym.envs.lift import hand
 from kopt_gym.envs.lift.objects import check_object
 from kopt_gym.envs.lift.scene import SceneIndex, link_contacts, load_model
 from kopt_gym.errors import InvalidArgumentError
-from kopt_gym.metrics import pose_l1_error
 from predictors.base import MotionPredictor, as_link_poses, as_trajectories
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 
@@ -273,18 +272,11 @@ class LiftPhysicsPredictor(MotionPredictor):
     # ------------------------------------------------------------------ tuning
     def errors(self, trajectories: Sequence[Trajectory], reference: str = "tracked") -> np.ndarray:
         """Eq. (10) error ``(N,)`` of one rollout per lift (from its tracked frames 0-1)."""
-        if reference not in ("tracked", "true"):
-            raise InvalidArgumentError(f"reference must be 'tracked' or 'true', got {reference!r}")
-        fitted, self._fitted = self._fitted, True
+        fitted, self._fitted = self._fitted, True  # also used while tuning, before fit ends
         try:
-            out = np.empty(len(trajectories))
-            for i, traj in enumerate(trajectories):
-                ref = traj.tracked_object_pose if reference == "tracked" else traj.object_pose
-                pred = self.rollout(traj.tracked_object_pose[:2], traj.finger_pose)
-                out[i] = pose_l1_error(ref, pred)
+            return self.rollout_errors(trajectories, reference)
         finally:
             self._fitted = fitted
-        return out
 
     def _tune(self, trajs: list[Trajectory]) -> None:
         # u in [0, 1]^2: mass on a log scale, friction linear (as predictors.physics).

@@ -37,7 +37,6 @@ from kopt_gym.dataset import Trajectory, TrajectoryDataset
 from kopt_gym.envs.push.collection import PUSH_ENV_ID
 from kopt_gym.envs.push.env import PUSH_OBJECTS
 from kopt_gym.errors import CheckpointError, InvalidArgumentError
-from kopt_gym.metrics import pose_l1_error
 from kopt_gym.paths import PUSH_ASSETS_DIR
 from predictors.base import MotionPredictor, as_trajectories
 from predictors.checkpoint import load_checkpoint, save_checkpoint
@@ -369,18 +368,11 @@ class PhysicsPredictor(MotionPredictor):
     ) -> np.ndarray:
         """Eq. (10) error ``(N,)`` of one rollout per push with the current parameters, each
         started from the tracked frames 0-1, against ``"tracked"`` or ``"true"`` object poses."""
-        if reference not in ("tracked", "true"):
-            raise InvalidArgumentError(f"reference must be 'tracked' or 'true', got {reference!r}")
         fitted, self._fitted = self._fitted, True  # also used while tuning, before fit ends
         try:
-            errors = np.empty(len(trajectories))
-            for i, traj in enumerate(trajectories):
-                ref = traj.tracked_object_pose if reference == "tracked" else traj.object_pose
-                pred = self.rollout(traj.tracked_object_pose[:2], traj.finger_pose)
-                errors[i] = pose_l1_error(ref, pred)
+            return self.rollout_errors(trajectories, reference)
         finally:
             self._fitted = fitted
-        return errors
 
     def evaluate(self, trajectories: Sequence[Trajectory], reference: str = "tracked") -> float:
         """Mean of :meth:`push_errors`."""

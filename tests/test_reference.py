@@ -32,3 +32,26 @@ def test_constant_stays_and_constant_velocity_keeps_moving(tmp_path):
 def test_references_need_fit_like_every_predictor():
     with pytest.raises(NotFittedError, match="fit"):
         ConstantPredictor().rollout(START, FINGER)
+
+
+def test_rollout_errors_score_each_trajectory_against_the_chosen_poses():
+    """One eq. (10) error per trajectory, from its tracked frames 0-1: a resting object costs
+    a constant predictor nothing on its true poses and the tracker's offset on its tracked
+    ones; an unknown reference is refused."""
+    from kopt_gym.errors import InvalidArgumentError
+    from kopt_gym.metrics import pose_l1_error
+
+    rest = np.tile(START[0], (6, 1))
+    tracked = rest.copy()
+    tracked[2:, 4] += 0.002  # the tracker drifts 2 mm after frame 1
+    trajs = [Trajectory(FINGER[:6], rest, rest, np.zeros(6, bool), "polyflap"),
+             Trajectory(FINGER[:6], rest, tracked, np.zeros(6, bool), "polyflap")]  # fmt: skip
+    constant = ConstantPredictor().fit(trajs)
+    true_errors = constant.rollout_errors(trajs, "true")
+    np.testing.assert_allclose(true_errors, 0.0, atol=1e-12)
+    tracked_errors = constant.rollout_errors(trajs, "tracked")
+    assert tracked_errors[0] == pytest.approx(0.0, abs=1e-12)
+    assert tracked_errors[1] > 0
+    assert tracked_errors[1] == pytest.approx(pose_l1_error(tracked, rest))
+    with pytest.raises(InvalidArgumentError, match="reference"):
+        constant.rollout_errors(trajs, "predicted")
