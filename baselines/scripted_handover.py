@@ -36,6 +36,7 @@ from kopt_gym.envs.handover.env import CONTROL_MODES, OBS_SLICES, HandoverEnv
 from kopt_gym.envs.handover.motions import min_jerk
 from kopt_gym.envs.handover.objects import HANDOVER_OBJECTS, HandoverObject
 from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.optional import require
 
 __all__ = ["TopGrasp", "TOP_GRASPS", "top_grasp_poses", "ScriptedHandoverPolicy"]
 
@@ -96,13 +97,7 @@ class ScriptedHandoverPolicy:
         ik_iterations: int = 2,
         lead: float = 0.1,
     ) -> None:
-        try:
-            import mink
-        except ImportError as exc:  # pragma: no cover - depends on the install
-            raise InvalidArgumentError(
-                "ScriptedHandoverPolicy needs mink: `pip install kopt-gym[baselines]` (or "
-                "`pip install mink`)"
-            ) from exc
+        mink = require("mink", needed_by="ScriptedHandoverPolicy", extra="baselines")
         base = env.unwrapped
         if not isinstance(base, HandoverEnv):
             raise InvalidArgumentError("ScriptedHandoverPolicy needs a kopt_gym/Handover-v0 env")

@@ -19,20 +19,15 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.optional import require
 
 __all__ = ["RayPool", "import_ray"]
 
 
 def import_ray():
     """The ``ray`` module, or an error that says how to install it."""
-    try:
-        import ray
-    except ImportError as e:
-        raise InvalidArgumentError(
-            "Ray is not installed; `pip install 'kopt-gym[distributed]'` (or `pip install ray`) "
-            "to run on Ray, or use the local process pool (the default)"
-        ) from e
-    return ray
+    return require("ray", needed_by="running on Ray", extra="distributed",
+                   alternative="; or use the local process pool (the default)")  # fmt: skip
 
 
 class RayPool:

@@ -31,6 +31,7 @@ from baselines.grasp_planner.task_space import DEFAULT_A, DEFAULT_LENGTH_UNIT, t
 from kopt_gym import geometry, quaternion
 from kopt_gym.envs.handover.arm import ArmCollisionChecker, ArmKinematics
 from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.optional import require
 
 __all__ = ["IKSettings", "IKState", "IKResult", "DifferentialEvolutionIK", "JacobianIK"]
 
@@ -417,12 +418,7 @@ class JacobianIK:
         length_unit: float = DEFAULT_LENGTH_UNIT,
         collision_margin: float = 0.005,
     ) -> None:
-        try:
-            import mink
-        except ImportError as exc:  # pragma: no cover - depends on the install
-            raise InvalidArgumentError(
-                "JacobianIK needs mink: `pip install kopt-gym[planner]` (or `pip install mink`)"
-            ) from exc
+        mink = require("mink", needed_by="JacobianIK", extra="planner")
         from kopt_gym.envs.handover import robot
 
         if int(iterations) != iterations or iterations < 1:

@@ -16,6 +16,7 @@ import numpy as np
 
 from kopt_gym.envs.handover.arm import ArmCollisionChecker
 from kopt_gym.errors import InvalidArgumentError
+from kopt_gym.optional import require
 
 __all__ = ["densify", "segment_free", "LocalPlanner", "PlanResult", "PRMPlanner", "ompl_available"]
 
@@ -149,14 +150,8 @@ class PRMPlanner:
         margin: float = 0.0,
         resolution: float = 0.02,
     ) -> None:
-        try:
-            from ompl import base as ob
-            from ompl import geometric as og
-        except ImportError as exc:  # pragma: no cover - depends on the install
-            raise InvalidArgumentError(
-                "PRMPlanner needs OMPL's Python bindings: `pip install kopt-gym[planner]` (or "
-                "`pip install ompl`)"
-            ) from exc
+        ob = require("ompl.base", needed_by="PRMPlanner", extra="planner")
+        og = require("ompl.geometric", needed_by="PRMPlanner", extra="planner")
         try:
             from ompl import util as ou
 
