@@ -47,6 +47,19 @@ def validated_vector(name: str, value, size: int) -> np.ndarray:
     return array
 
 
+def validated_action(action, size: int, layout: str) -> np.ndarray:
+    """``action`` as a float64 ``(size,)`` array, or an error that gives the shape expected with
+    ``layout`` (what the entries mean) or names the non-finite entries."""
+    action = np.asarray(action, dtype=np.float64)
+    if action.shape != (size,):
+        raise InvalidArgumentError(
+            f"action must have shape ({size},) ({layout}), got shape {action.shape}"
+        )
+    if not np.isfinite(action).all():
+        raise InvalidArgumentError(f"action must be finite, got {action}")
+    return action
+
+
 def reset_options(options: dict | None, valid) -> dict:
     """A copy of ``env.reset``'s ``options`` after checking every key is one of ``valid``."""
     options = dict(options or {})

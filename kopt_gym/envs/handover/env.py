@@ -23,7 +23,7 @@ from kopt_gym.envs.handover.scene import (
     build_scene,
     grip_offset,
 )
-from kopt_gym.envs.validation import reset_options
+from kopt_gym.envs.validation import reset_options, validated_action
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.scanner import DepthCamera, DepthScan, DepthScanner, orbit_viewpoints
 from kopt_gym.tracker import SimulatedTracker, TrackerNoise, resolve_tracker_noise
@@ -449,14 +449,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         return self._get_obs()
 
     def step(self, action: np.ndarray):
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (9,):
-            raise InvalidArgumentError(
-                f"action must have shape (9,) (7 arm joint targets, gripper, release flag), got "
-                f"shape {action.shape}"
-            )
-        if not np.isfinite(action).all():
-            raise InvalidArgumentError(f"action must be finite, got {action}")
+        action = validated_action(action, 9, "7 arm joint targets, gripper, release flag")
         if self._step_count >= self.max_steps:
             raise InvalidArgumentError(
                 f"the episode was truncated after episode_seconds = {self.episode_seconds:g} s; "

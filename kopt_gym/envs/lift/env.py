@@ -28,6 +28,7 @@ from kopt_gym.envs.validation import (
     check_range,
     is_number,
     reset_options,
+    validated_action,
     validated_vector,
 )
 from kopt_gym.errors import InvalidArgumentError
@@ -312,14 +313,9 @@ class LiftEnv(MujocoEnv, utils.EzPickle):
         return self._get_obs()
 
     def step(self, action: np.ndarray):
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (7,):
-            raise InvalidArgumentError(
-                f"action must have shape (7,) (wrist position offset 3, wrist rotation offset 3, "
-                f"finger closing offset 1), got shape {action.shape}"
-            )
-        if not np.isfinite(action).all():
-            raise InvalidArgumentError(f"action must be finite, got {action}")
+        action = validated_action(
+            action, 7, "wrist position offset 3, wrist rotation offset 3, finger closing offset 1"
+        )
         if self.reference is None:
             raise InvalidArgumentError("call reset() before step()")
         action = np.minimum(np.maximum(action, -1.0), 1.0)

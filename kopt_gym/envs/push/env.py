@@ -15,7 +15,7 @@ from gymnasium.envs.mujoco import MujocoEnv
 from kopt_gym.collision import CollisionChecker, SurfacePoints
 from kopt_gym.envs.push.worlds import build_push_model, check_world, gap_friction_factors
 from kopt_gym.envs.push.worlds import rest_height as world_rest_height
-from kopt_gym.envs.validation import check_range, reset_options, validated_vector
+from kopt_gym.envs.validation import check_range, reset_options, validated_action, validated_vector
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.paths import PUSH_ASSETS_DIR
 from kopt_gym.tracker import SimulatedTracker, TrackerNoise, resolve_tracker_noise
@@ -300,14 +300,9 @@ class PushEnv(MujocoEnv, utils.EzPickle):
     def step(self, action: np.ndarray):
         # Profiled (scripts/bench_env.py): every microsecond here is ~0.5 % of an env step, so
         # the Python around mj_step is kept to a few numpy calls on small arrays.
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (3,):
-            raise InvalidArgumentError(
-                f"action must have shape (3,) (finger displacement x, y, z as a fraction of "
-                f"max_displacement), got shape {action.shape}"
-            )
-        if not np.isfinite(action).all():
-            raise InvalidArgumentError(f"action must be finite, got {action}")
+        action = validated_action(
+            action, 3, "finger displacement x, y, z as a fraction of max_displacement"
+        )
         ctrl = self.data.ctrl  # clipped to [-1, 1], then m/s, with ufuncs writing in place
         np.minimum(np.maximum(action, -1.0, out=ctrl), 1.0, out=ctrl)
         ctrl *= self._ctrl_scale

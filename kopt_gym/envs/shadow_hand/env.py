@@ -12,7 +12,7 @@ from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
 
 from kopt_gym import quaternion
-from kopt_gym.envs.validation import reset_options, validated_vector
+from kopt_gym.envs.validation import reset_options, validated_action, validated_vector
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.paths import gymnasium_robotics_assets
 
@@ -297,14 +297,9 @@ class ShadowHandTrackEnv(MujocoEnv, utils.EzPickle):
         return model, mujoco.MjData(model)
 
     def step(self, action: np.ndarray):
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (20,):
-            raise InvalidArgumentError(
-                f"action must have shape (20,) (change of the actuator targets as a fraction of "
-                f"max_target_change), got shape {action.shape}"
-            )
-        if not np.isfinite(action).all():
-            raise InvalidArgumentError(f"action must be finite, got {action}")
+        action = validated_action(
+            action, 20, "change of the actuator targets as a fraction of max_target_change"
+        )
         ctrl = self.data.ctrl
         ctrl += np.minimum(np.maximum(action, -1.0), 1.0) * self._scale
         np.clip(ctrl, self.ctrl_low, self.ctrl_high, out=ctrl)
