@@ -42,7 +42,7 @@ from kopt_gym.envs.lift import hand
 from kopt_gym.envs.lift.objects import check_object
 from kopt_gym.envs.lift.scene import SceneIndex, link_contacts, load_model
 from kopt_gym.errors import InvalidArgumentError
-from predictors.base import MotionPredictor, as_link_poses, as_trajectories
+from predictors.base import MotionPredictor, as_trajectories
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 
 __all__ = ["LiftPhysicsPredictor", "LiftTuning", "held_seconds", "PARAM_NAMES"]
@@ -254,13 +254,7 @@ class LiftPhysicsPredictor(MotionPredictor):
 
     def rollout(self, object_start: np.ndarray, finger_poses: np.ndarray) -> np.ndarray:
         """``(T, 7)`` object poses for links ``(T, K, 7)``; sets :attr:`held_seconds`."""
-        self._require_fitted()
-        links = as_link_poses(finger_poses, "finger_poses", frames="T", n_links=self.n_links)
-        self.reset(object_start, links[:2])
-        out = np.empty((len(links), 7))
-        out[:2] = object_start
-        for t in range(2, len(links)):
-            out[t] = self.predict(links[t])
+        out = super().rollout(object_start, finger_poses)
         self.held_seconds = held_seconds(np.array(self._link_contacts), self.dt)
         return out
 

@@ -24,7 +24,7 @@ from kopt_gym import geometry
 from kopt_gym.dataset import Trajectory, TrajectoryDataset
 from kopt_gym.envs.lift.hand import N_LINKS, hand_state_from_links
 from kopt_gym.errors import InvalidArgumentError
-from predictors.base import MotionPredictor, as_link_poses, as_trajectories
+from predictors.base import MotionPredictor, as_trajectories
 from predictors.checkpoint import load_checkpoint, save_checkpoint
 
 __all__ = ["RigidGraspPredictor"]
@@ -112,17 +112,6 @@ class RigidGraspPredictor(MotionPredictor):
             self._pose = geometry.compose(palm, self._in_hand)
         self._update(links)
         return self._pose.copy()
-
-    def rollout(self, object_start: np.ndarray, finger_poses: np.ndarray) -> np.ndarray:
-        """``(T, 7)`` object poses for links ``(T, K, 7)``."""
-        self._require_fitted()
-        links = as_link_poses(finger_poses, "finger_poses", frames="T", n_links=self.n_links)
-        self.reset(object_start, links[:2])
-        out = np.empty((len(links), 7))
-        out[:2] = object_start
-        for t in range(2, len(links)):
-            out[t] = self.predict(links[t])
-        return out
 
     def _update(self, links: np.ndarray) -> None:
         """Grasp when every link touches, release when the hand opens."""
