@@ -8,10 +8,11 @@ kinematics, the grasp planner and the in-hand estimators (training, where the po
 be differentiable, and a per-step loop at batch 1). Scipy's ``Rotation`` remains for what it
 does and these kernels do not (random rotations, slerp of the person's motions, frames from
 orthogonalised axes, ``align_vectors``, symmetry groups). Rotation matrices and Hamilton
-products are a couple of matrix products with constant tables rather than dozens of
-elementwise operations: at the batch sizes of the hot paths (1 to about 500 rows: one hand,
-a PSO swarm, a DE population over the grasp hypotheses) that is as fast or up to 4x faster
-than elementwise formulas, at 10^4 rows about 2x slower. Every function takes ``(..., 4)``
+products are a couple of products with constant tables rather than dozens of elementwise
+operations: at the batch sizes of the hot paths (1 to about 500 rows: one hand, a PSO swarm, a
+DE population over the grasp hypotheses) that is as fast or up to 4x faster than elementwise
+formulas, at 10^4 rows about 2x slower. On numpy the products are ``einsum`` (not BLAS), so a
+row's result does not depend on the batch it is computed in. Every function takes ``(..., 4)``
 scalar-first unit quaternions ``[w x y z]`` / ``(..., 7)`` poses ``[qw qx qy qz x y z]`` with
 any leading axes and returns the type it was given (numpy in, numpy out; torch in, torch out,
 differentiable).
@@ -134,10 +135,32 @@ def _cross(a, b):  # used off the per-step path only
     )
 
 
+def _linear(x, name: str):
+    """``x @ table`` over the last axis of ``x`` (``(..., J)`` -> ``(..., K)``).
+
+    numpy: ``einsum``, which sums each row in the same order whatever the batch, unlike a BLAS
+    product, whose edge tiles round differently (measured: ``to_matrix`` of 3 or 17 rows
+    differed in the last bit from the same rows inside a batch of 1000), so that a batched
+    rollout equals the same rollouts one by one bit for bit. torch: ``@`` (autograd, the
+    training batches).
+    """
+    if type(x).__module__.startswith("torch"):
+        return x @ _table(name, x)
+    return np.einsum("...j,jk->...k", x, _table(name, x))
+
+
+def _apply(m, v):
+    """``m v`` for ``(..., I, J)`` matrices and ``(..., J)`` vectors (broadcast), batch-invariant
+    on numpy as :func:`_linear`."""
+    if type(m).__module__.startswith("torch"):
+        return (m @ v[..., None])[..., 0]
+    return np.einsum("...ij,...j->...i", m, v)
+
+
 def multiply(a, b):
     """Hamilton product ``a b`` of ``(..., 4)`` quaternions (broadcast)."""
-    left = (a @ _table("left", a)).reshape(*a.shape[:-1], 4, 4)  # L(a): a b = L(a) b
-    return (left @ b[..., None])[..., 0]
+    left = _linear(a, "left").reshape(*a.shape[:-1], 4, 4)  # L(a): a b = L(a) b
+    return _apply(left, b)
 
 
 def conjugate(q):
@@ -148,7 +171,7 @@ def conjugate(q):
 
 def rotate(q, v):
     """Rotate ``(..., 3)`` vectors by ``(..., 4)`` unit quaternions: ``R(q) v`` (broadcast)."""
-    return (to_matrix(q) @ v[..., None])[..., 0]
+    return _apply(to_matrix(q), v)
 
 
 def normalize(q):
@@ -168,13 +191,13 @@ def _outer(q):
 
 def to_matrix(q):
     """Rotation matrices ``(..., 3, 3)`` of unit quaternions ``(..., 4)``."""
-    return (_outer(q) @ _table("rotation", q)).reshape(*q.shape[:-1], 3, 3)
+    return _linear(_outer(q), "rotation").reshape(*q.shape[:-1], 3, 3)
 
 
 def to_sixd(q):
     """The continuous 6-D representation ``(..., 6)``: the first two columns of ``R(q)``,
     ``[R00 R10 R20 R01 R11 R21]``."""
-    return _outer(q) @ _table("sixd", q)
+    return _linear(_outer(q), "sixd")
 
 
 def from_matrix(m):

@@ -121,3 +121,28 @@ def test_gradients_are_finite_and_right_at_the_identity():
     r = torch.zeros(1, 3, dtype=torch.float64, requires_grad=True)
     jac = torch.autograd.functional.jacobian(lambda x: Q.from_rotvec(x)[0, 1:], r)[:, 0]
     np.testing.assert_allclose(jac.numpy(), 0.5 * np.eye(3), atol=1e-12)
+
+
+def test_a_row_gives_the_same_bits_alone_as_inside_a_batch():
+    """A batched rollout equals the same rollouts one by one bit for bit only if every kernel
+    computes a row independently of its batch (a BLAS product's edge tiles round differently:
+    ``to_matrix`` of 3 rows once differed in the last bit from the same rows among 1000)."""
+    q = Q.normalize(RNG.normal(size=(1000, 4)))
+    p = Q.normalize(RNG.normal(size=(1000, 4)))
+    v = RNG.normal(size=(1000, 3))
+    poses = np.concatenate([q, v], axis=1)
+    kernels = {
+        "multiply": lambda s: Q.multiply(q[s], p[s]),
+        "to_matrix": lambda s: Q.to_matrix(q[s]),
+        "to_sixd": lambda s: Q.to_sixd(q[s]),
+        "rotate": lambda s: Q.rotate(q[s], v[s]),
+        "rotate one by many": lambda s: Q.rotate(q[:1], v[s]),
+        "compose": lambda s: Q.compose(poses[s], poses[::-1][s]),
+        "relative": lambda s: Q.relative(poses[s], poses[::-1][s]),
+    }
+    for name, kernel in kernels.items():
+        whole = kernel(slice(None))
+        for size in (1, 2, 3, 5, 17, 33):
+            for start in range(0, 1000 - size, 97):
+                part = slice(start, start + size)
+                assert np.array_equal(kernel(part), whole[part]), (name, size, start)
