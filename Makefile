@@ -51,11 +51,13 @@ bench: setup
 	$(PYTHON) scripts/bench_push.py --out runs/bench_push
 
 # The suite on TEST_WORKERS processes (pytest-xdist; each test file stays on one, so its
-# module fixtures are built once); TEST_WORKERS=0 runs it in this process.
+# module fixtures are built once); TEST_WORKERS=0 runs it in this process. Then the tests
+# marked `alone` (a CPU-time budget that the other worker's load would inflate) on their own.
 TEST_WORKERS ?= 2
 
 test: setup
-	$(PYTHON) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+	$(PYTHON) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not alone"
+	$(PYTHON) -m pytest -q -p no:xdist -m alone
 
 lint:
 	$(PYTHON) -m ruff check .

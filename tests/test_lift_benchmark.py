@@ -154,7 +154,10 @@ def _reference_cpu_seconds(repeats: int = 3) -> float:
 # 60 s with the code of 0bf7032. Slower machines get proportionally more, measured in the same
 # run by the reference workload: on an AMD EPYC (Zen 1, KVM) where the reference took 0.47 s,
 # 0bf7032's small run took 77.6 s (so CI's machine was at least 77.6 / 60 times faster), the
-# code of 45052fb 67-68 s. The budget never drops below 60 s.
+# code of 45052fb 67-68 s. The budget never drops below 60 s. The reference cannot see a
+# neighbour's load during the run (beside the other test worker the same run took 87 s CPU),
+# so the tests of this fixture are marked ``alone``: `make test` runs them after the parallel
+# suite, on their own.
 _SLOW_MACHINE_REFERENCE_S, _SLOW_MACHINE_BUDGET_S = 0.47, 77.6
 
 
@@ -172,6 +175,7 @@ def small_run():
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_a_small_end_to_end_lift_prediction_runs_in_under_a_minute(small_run):
     config = SMALL
     result, cpu_s, reference_s = small_run
@@ -193,6 +197,7 @@ def test_a_small_end_to_end_lift_prediction_runs_in_under_a_minute(small_run):
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_the_scripts_parallel_jobs_give_the_same_numbers_and_resume(small_run, tmp_path):
     """bench_lift.py splits the run into jobs on 2 processes (collection, cleaning, physics,
     splits); each is seeded on its own, so the numbers equal run_object's in one process, and a
@@ -231,6 +236,7 @@ def test_the_scripts_parallel_jobs_give_the_same_numbers_and_resume(small_run, t
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_more_swarm_seeds_keep_the_first_rollout_and_leave_unoptimised_conditions_alone(
     small_run,
 ):
