@@ -9,13 +9,13 @@ be differentiable, and a per-step loop at batch 1). Scipy's ``Rotation`` remains
 does and these kernels do not (random rotations, slerp of the person's motions, frames from
 orthogonalised axes, ``align_vectors``, symmetry groups). Rotation matrices and Hamilton
 products are a couple of products with constant tables rather than dozens of elementwise
-operations: at the batch sizes of the hot paths (1 to about 500 rows: one hand, a PSO swarm, a
-DE population over the grasp hypotheses) that is as fast or up to 4x faster than elementwise
-formulas, at 10^4 rows about 2x slower. On numpy the products are ``einsum`` (not BLAS), so a
-row's result does not depend on the batch it is computed in. Every function takes ``(..., 4)``
-scalar-first unit quaternions ``[w x y z]`` / ``(..., 7)`` poses ``[qw qx qy qz x y z]`` with
-any leading axes and returns the type it was given (numpy in, numpy out; torch in, torch out,
-differentiable).
+operations. On numpy the products are ``einsum``, not BLAS ``@``, so a row's result does not
+depend on the batch it is computed in (a batched rollout equals the rollouts one by one, bit
+for bit); that costs speed: ``to_matrix`` took 21 / 29 / 123 / 1087 us at 1 / 32 / 400 / 4000
+rows against BLAS's 10 / 14 / 59 / 391 (Dec 23, one process, interleaved). Every function
+takes ``(..., 4)`` scalar-first unit quaternions ``[w x y z]`` / ``(..., 7)`` poses
+``[qw qx qy qz x y z]`` with any leading axes and returns the type it was given (numpy in, numpy
+out; torch in, torch out, differentiable).
 ``tests/test_quaternion.py`` checks it against scipy.
 
 The continuous 6-D rotation representation is Zhou et al., "On the continuity of rotation
