@@ -53,6 +53,7 @@ Job = tuple  # (variant, object, motion, env_kwargs, policy_kwargs, seeds, secon
 SUCCESS_GOAL = 0.95  # issue 10: Table 1 success over all test objects on random motion
 CYCLE_GOAL_HZ = 30.0  # issue 10: the planning cycle with N = 20
 SAME_TRIALS = "planner (same trials)"  # the planner's row of the baseline table
+PAPER_TABLES = "Algorithm 1 as published"  # the `paper` variant's Tables 2-3 (their goal lines)
 
 
 def _policy(variant: str, env, policy_kwargs: dict):
@@ -220,7 +221,8 @@ def handover_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
     ``scripts/bench_handover.py`` writes), one ``{"goal", "met", "detail"}`` per goal whose
     experiment ran: Table 1 success >= 95 %, the planner beating every baseline on the same
     trials, Table 2's task-space error and Table 3's switches falling (:func:`falls`) on every
-    object, and a cycle of at least 30 Hz."""
+    object (for the planner, and where they ran, for Algorithm 1 as published: ``table2_paper``,
+    ``table3_paper``), and a cycle of at least 30 Hz."""
     rows = []
     overall = results.get("table1_overall")
     if overall:
@@ -247,6 +249,10 @@ def handover_goals(results: dict[str, Any]) -> list[dict[str, Any]]:
                                  "(N = 10 / 20 / 30), on every object"),
         ("table3", "switches", "Table 3: switches fall as delta_c grows (0.2 / 0.4 / 0.6 / "
                                "0.8), on every object"),
+        ("table2_paper", "task_error", f"Table 2, {PAPER_TABLES}: the average task-space error "
+                                       "falls as N grows (N = 10 / 20 / 30), on every object"),
+        ("table3_paper", "switches", f"Table 3, {PAPER_TABLES}: switches fall as delta_c grows "
+                                     "(0.2 / 0.4 / 0.6 / 0.8), on every object"),
     ):  # fmt: skip
         cells = {obj: row for obj, row in (results.get(table) or {}).items() if row}
         if not cells:

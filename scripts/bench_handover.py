@@ -20,6 +20,11 @@
   on seeds 3000-3003 (8 tracks per cell, ~20 min for Tables 2-3 alone) big can's switches fell
   59 / 50 / 44 / 37 with delta_c, on seed 1's two tracks they did not (12 / 13 / 14 / 10).
 - Table 3: delta_c = 0.2 / 0.4 / 0.6 / 0.8 at N = 20, same tracks.
+- ``--sections ... tables_paper`` (not in the default run, ~6 min more on 2 cores): Tables 2-3
+  once more with Algorithm 1 as published (the ``paper`` variant: pure DE IK). The planner's
+  Gauss-Newton polish brings eq. (9) to its floor (~1e-4-1e-2) whatever N, so its tables show
+  noise; the published IK's error (0.2-0.8, the paper's range) is what a larger N lowers
+  (JSON ``table2_paper``, ``table3_paper``; their own goal lines; figure ``*_table2.png``).
 - Speed: success and time to the release against object speed for linear, sinusoid, circular.
 - IK: DE (paper / with Gauss-Newton polish) vs mink Jacobian IK on the first 20 grasps.
 - Cycle rate: the median ``track`` cycle (Algorithm 1 proper: IK for all N = 20 hypotheses,
@@ -58,6 +63,7 @@ from tqdm.auto import tqdm  # noqa: E402
 
 from baselines.handover_benchmark import MOTION_SETTINGS  # noqa: E402
 from baselines.planner_benchmark import (  # noqa: E402
+    PAPER_TABLES,
     SAME_TRIALS,
     handover_goals,
     ik_comparison,
@@ -69,7 +75,11 @@ from kopt_gym.io import atomic_path, to_jsonable  # noqa: E402
 
 TRACK_OBJECTS = ("big_can", "dishwash", "lego_toy")
 TRACKS = ("track_translate", "track_rotate")
-SECTIONS = ("table1", "baselines", "table2", "table3", "speed", "ik")
+SECTIONS = ("table1", "baselines", "table2", "table3", "speed", "ik", "tables_paper")
+# tables_paper (Tables 2-3 with Algorithm 1 as published) adds ~6 min on 2 cores: the default
+# run keeps to its 20-min budget without it
+DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "tables_paper")
+TABLES = ("table2", "table3", "table2_paper", "table3_paper")
 BASELINES = ("scripted", "paper", "fixed_grasp", "always_switch", "jacobian_ik")
 
 
@@ -83,6 +93,49 @@ def _track_stats(results: list[dict]) -> dict:
         "task_error_median": float(np.median(errors)) if errors else None,
         "tracks": sum(len(r["episodes"]) for r in results),
     }
+
+
+def table_jobs(sections: set, tracks: tuple, seeds: list[int], seconds: float) -> list[tuple]:
+    """Tables 2-3's jobs (tracking only, the grasp never permitted): the planner's when
+    ``table2`` or ``table3`` is wanted (Table 3's deltas only for ``table3``), Algorithm 1 as
+    published (``paper``, tags ``table2_paper`` / ``table3_paper``) for ``tables_paper``;
+    Table 3's delta_c = 0.2 is Table 2's N = 20 run."""
+    variants = [
+        ("planner", "", bool({"table2", "table3"} & sections), "table3" in sections),
+        ("paper", "_paper", "tables_paper" in sections, "tables_paper" in sections),
+    ]
+    jobs = []
+    for obj in TRACK_OBJECTS:
+        for track in tracks:
+            for variant, suffix, table2, table3 in variants:
+                for n in (10, 20, 30) if table2 else ():
+                    jobs.append((variant, obj, track, {},
+                                 {"n_hypotheses": n, "permit_grasp": False}, seeds, seconds,
+                                 f"table2{suffix}:{n}"))  # fmt: skip
+                for delta in (0.4, 0.6, 0.8) if table3 else ():
+                    jobs.append((variant, obj, track, {},
+                                 {"delta_c": delta, "permit_grasp": False}, seeds, seconds,
+                                 f"table3{suffix}:{delta}"))  # fmt: skip
+    return jobs
+
+
+def track_tables(by_tag: dict[str, list]) -> dict[str, dict]:
+    """``{table: {object: {value: _track_stats}}}`` for each of :data:`TABLES` from the
+    finished ``(job, result)`` pairs by tag; a Table 3 that ran gets delta_c = 0.2 from its
+    Table 2's N = 20 cell (empty objects where a table did not run)."""
+    tables: dict = {name: {o: {} for o in TRACK_OBJECTS} for name in TABLES}
+    for tag, items in by_tag.items():
+        name, _, value = tag.partition(":")
+        if name not in tables:
+            continue
+        for obj in TRACK_OBJECTS:
+            tables[name][obj][value] = _track_stats([r for job, r in items if job[1] == obj])
+    for name2, name3 in (("table2", "table3"), ("table2_paper", "table3_paper")):
+        for obj in TRACK_OBJECTS:
+            if tables[name3][obj]:
+                cells = {**tables[name3][obj], "0.2": tables[name2][obj]["20"]}
+                tables[name3][obj] = {k: cells[k] for k in ("0.2", "0.4", "0.6", "0.8")}
+    return tables
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -100,8 +153,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--objects", nargs="+", default=list(TEST_OBJECTS),
                         help="Table 1 / baseline objects")  # fmt: skip
-    parser.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=SECTIONS,
-                        help="experiments to run (default all)")  # fmt: skip
+    parser.add_argument("--sections", nargs="+", default=list(DEFAULT_SECTIONS), choices=SECTIONS,
+                        help="experiments to run (default all but tables_paper)")  # fmt: skip
     args = parser.parse_args(argv)
     sections = set(args.sections)
     quick = args.quick
@@ -127,16 +180,7 @@ def main(argv: list[str] | None = None) -> dict:
         for variant in BASELINES:
             jobs.append((variant, obj, "random", random_kwargs, {}, seeds[:base_episodes], 30.0,
                          "baseline"))  # fmt: skip
-    for obj in TRACK_OBJECTS:
-        for track in tracks:
-            for n in (10, 20, 30) if {"table2", "table3"} & sections else ():
-                jobs.append(("planner", obj, track, {}, {"n_hypotheses": n, "permit_grasp": False},
-                             track_seeds, track_seconds, f"table2:{n}"))  # fmt: skip
-            for delta in (0.2, 0.4, 0.6, 0.8) if "table3" in sections else ():
-                if delta == 0.2:
-                    continue  # the same run as Table 2's N = 20
-                jobs.append(("planner", obj, track, {}, {"delta_c": delta, "permit_grasp": False},
-                             track_seeds, track_seconds, f"table3:{delta}"))  # fmt: skip
+    jobs += table_jobs(sections, tracks, track_seeds, track_seconds)
     for motion in ("linear", "sinusoid", "circular") if "speed" in sections else ():
         for speed in speeds:
             for obj in speed_objects:
@@ -202,29 +246,24 @@ def main(argv: list[str] | None = None) -> dict:
         lines.append(f"| {name} | {100 * rate:.0f} | {len(eps)} | {fails or '-'} | "
                      f"{'-' if p is None else f'{p:.3g}'} |")  # fmt: skip
 
-    table2: dict = {o: {} for o in TRACK_OBJECTS}
-    table3: dict = {o: {} for o in TRACK_OBJECTS}
-    for tag, items in by_tag.items():
-        if not tag.startswith(("table2", "table3")):
-            continue
-        for obj in TRACK_OBJECTS:
-            mine = [r for job, r in items if job[1] == obj]
-            stats = _track_stats(mine)
-            value = tag.split(":")[1]
-            (table2 if tag.startswith("table2") else table3)[obj][value] = stats
-    for obj in TRACK_OBJECTS:
-        if table3[obj]:
-            table3[obj]["0.2"] = table2[obj]["20"]
-            table3[obj] = {k: table3[obj][k] for k in ("0.2", "0.4", "0.6", "0.8")}
+    tables = track_tables(by_tag)
+    table2, table3 = tables["table2"], tables["table3"]
     per_cell = f"{len(tracks) * args.track_seeds} tracks of {track_seconds:g} s per cell"
-    for title, table, label in ((f"Table 2: hypotheses N ({per_cell})", table2, "N"),
-                                (f"Table 3: switching threshold delta_c, N = 20 ({per_cell})",
-                                 table3, "delta_c")):  # fmt: skip
+    titled = [
+        (f"Table 2: hypotheses N ({per_cell})", table2, "N"),
+        (f"Table 3: switching threshold delta_c, N = 20 ({per_cell})", table3, "delta_c"),
+    ]
+    if any(tables["table2_paper"].values()):
+        titled += [(f"Table 2, {PAPER_TABLES} (`paper`): hypotheses N ({per_cell})",
+                    tables["table2_paper"], "N"),
+                   (f"Table 3, {PAPER_TABLES} (`paper`): switching threshold delta_c, N = 20 "
+                    f"({per_cell})", tables["table3_paper"], "delta_c")]  # fmt: skip
+    for title, table, label in titled:
         lines += ["", f"## {title}", "", f"| object | {label} | switches | avg task-space error |",
                   "|---|---|---|---|"]  # fmt: skip
         for obj, rows in table.items():
             for value, stats in rows.items():
-                err = "-" if stats["task_error"] is None else f"{stats['task_error']:.3f}"
+                err = "-" if stats["task_error"] is None else f"{stats['task_error']:.3g}"
                 lines.append(f"| {obj} | {value} | {stats['switches']} | {err} |")
 
     speed: dict = {}
@@ -281,7 +320,10 @@ def main(argv: list[str] | None = None) -> dict:
                 f"{100 * row['colliding']:.0f} % |"
             )
     out = {"table1": table1, "table1_overall": table1_overall, "table2": table2,
-           "table3": table3, "speed": speed,
+           "table3": table3,
+           **{name: tables[name] for name in ("table2_paper", "table3_paper")
+              if any(tables[name].values())},
+           "speed": speed,
            "cycle_hz": cycle_hz, "env_step_ms": env_ms, "cycle_ms": cycle_ms,
            "cycle_ms_all_phases": all_cycle_ms,
            "cycle_ms_track": {name: v[0] for name, v in track_ms.items()},
@@ -298,7 +340,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.json is not None:
         with atomic_path(args.json, suffix=".json") as tmp:
             tmp.write_text(json.dumps(to_jsonable(out), indent=1))
-        _figures(by_tag, speed, args.json.with_suffix(""), args.seed)
+        _figures(by_tag, speed, args.json.with_suffix(""), args.seed, tables)
     return out
 
 
@@ -353,7 +395,8 @@ def _mcnemar(ours: list[dict], theirs: list[dict]) -> float | None:
     return float(scipy_stats.binomtest(only_ours, only_ours + only_theirs).pvalue)
 
 
-def _figures(by_tag: dict, speed: dict, stem: Path, seed: int = 0) -> None:
+def _figures(by_tag: dict, speed: dict, stem: Path, seed: int = 0,
+             tables: dict | None = None) -> None:  # fmt: skip
     import gymnasium as gym
 
     from baselines.grasp_planner.contact_model import default_generator, scan_features
@@ -382,6 +425,7 @@ def _figures(by_tag: dict, speed: dict, stem: Path, seed: int = 0) -> None:
         axes[-1, 0].set_xlabel("time (s)")
         axes[0, 0].legend(fontsize=7)
         save_figure(fig, f"{stem}_task_error.png")
+    plot_table2(tables or {}, f"{stem}_table2.png")
     if speed:
         fig, ax = plt.subplots(figsize=(5, 3.5))
         for motion, cells in speed.items():
@@ -392,6 +436,32 @@ def _figures(by_tag: dict, speed: dict, stem: Path, seed: int = 0) -> None:
         ax.set_ylabel("success %")
         ax.legend()
         save_figure(fig, f"{stem}_speed.png")
+
+
+def plot_table2(tables: dict, path: str) -> None:
+    """Table 2 as a figure: the average task-space error (eq. 9, log scale) against N per
+    object, for the planner and (where it ran) Algorithm 1 as published."""
+    from kopt_gym.plotting import plt, save_figure
+
+    rows = [(name, label, style) for name, label, style in
+            (("table2", "planner", "o-"), ("table2_paper", PAPER_TABLES, "s--"))
+            if any((tables.get(name) or {}).values())]  # fmt: skip
+    if not rows:
+        return
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for name, label, style in rows:
+        for obj, color in zip(TRACK_OBJECTS, ("tab:blue", "tab:orange", "tab:green"), strict=True):
+            cells = tables[name].get(obj) or {}
+            ns = [n for n in sorted(cells, key=float) if cells[n]["task_error"] is not None]
+            if ns:
+                ax.plot([int(n) for n in ns], [cells[n]["task_error"] for n in ns], style,
+                        color=color, label=f"{obj}, {label}")  # fmt: skip
+    ax.set_yscale("log")
+    ax.set_xticks([10, 20, 30])
+    ax.set_xlabel("grasp hypotheses N")
+    ax.set_ylabel("average task-space error (eq. 9)")
+    ax.legend(fontsize=7)
+    save_figure(fig, path)
 
 
 if __name__ == "__main__":

@@ -427,6 +427,42 @@ def test_bench_handover_cycle_rate_takes_each_experiments_median_track_cycle():
     assert rows == {"Table 1": (12.0, 10.0, 30.0, 3), "Table 2, N = 20": (26.0, 25.0, 27.0, 2)}
 
 
+def test_bench_handover_runs_tables_2_3_for_the_published_algorithm_only_when_asked():
+    """``tables_paper`` adds the ``paper`` variant's Tables 2-3 under their own tags; each Table
+    3 takes delta_c = 0.2 from its own Table 2's N = 20 cell."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import bench_handover as bh
+
+    tracks = ("track_translate",)
+    default = bh.table_jobs(set(bh.DEFAULT_SECTIONS), tracks, [0], 4.0)
+    assert {job[0] for job in default} == {"planner"} and len(default) == 3 * 6
+    both = bh.table_jobs(set(bh.SECTIONS), tracks, [0], 4.0)
+    paper = [job for job in both if job[0] == "paper"]
+    assert len(paper) == 3 * 6 and all(job[7].startswith(("table2_paper:", "table3_paper:"))
+                                       for job in paper)  # fmt: skip
+    assert all(job[4]["permit_grasp"] is False for job in both)
+
+    def result(switches, error):
+        return {"episodes": [{"summary": {"switches": switches, "task_error": error}}]}
+
+    by_tag: dict = {}
+    for i, job in enumerate(both):
+        variant_offset = 100 if job[0] == "paper" else 0
+        by_tag.setdefault(job[7], []).append((job, result(i + variant_offset, 0.1 * i)))
+    tables = bh.track_tables(by_tag)
+    for suffix in ("", "_paper"):
+        for obj in bh.TRACK_OBJECTS:
+            table2, table3 = tables[f"table2{suffix}"][obj], tables[f"table3{suffix}"][obj]
+            assert list(table2) == ["10", "20", "30"]
+            assert list(table3) == ["0.2", "0.4", "0.6", "0.8"]
+            assert table3["0.2"] == table2["20"]
+    assert tables["table2_paper"]["big_can"]["10"]["switches"] >= 100  # not the planner's
+    assert tables["table2"]["big_can"]["10"]["switches"] < 100
+
+
 def test_fig6_markers_are_drawn_in_the_frame():
     os.environ.setdefault("MUJOCO_GL", "osmesa")
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
@@ -521,6 +557,15 @@ def test_goal_lines_judge_each_goal_on_the_numbers_the_tables_print():
     }  # fmt: skip
     goals = {g["goal"].split(":")[0]: g for g in handover_goals(results)}
     assert len(goals) == 5
+    # Algorithm 1 as published gets its own Tables 2-3 lines where they ran
+    paper = {**results, "table2_paper": {"big_can": cells(([10, 20, 30], [0.6, 0.4, 0.2]),
+                                                          "task_error")},
+             "table3_paper": {"big_can": cells(([0.2, 0.4, 0.6, 0.8], [3, 3, 3, 3]),
+                                               "switches")}}  # fmt: skip
+    lines = {g["goal"].split(":")[0]: g for g in handover_goals(paper)}
+    assert len(lines) == 7
+    assert lines["Table 2, Algorithm 1 as published"]["met"]
+    assert not lines["Table 3, Algorithm 1 as published"]["met"]
     table1 = goals["Table 1"]
     assert not table1["met"] and "93.2 % of 140 trials" in table1["detail"]
     versus = goals["the planner's success beats every baseline's on the same trials"]
