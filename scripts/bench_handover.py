@@ -20,11 +20,11 @@
   on seeds 3000-3003 (8 tracks per cell, ~20 min for Tables 2-3 alone) big can's switches fell
   59 / 50 / 44 / 37 with delta_c, on seed 1's two tracks they did not (12 / 13 / 14 / 10).
 - Table 3: delta_c = 0.2 / 0.4 / 0.6 / 0.8 at N = 20, same tracks.
-- ``--sections ... tables_paper`` (not in the default run, ~6 min more on 2 cores): Tables 2-3
+- ``--sections ... tables_paper`` (not in the default run, ~8 min more on 2 cores): Tables 2-3
   once more with Algorithm 1 as published (the ``paper`` variant: pure DE IK). The planner's
-  Gauss-Newton polish brings eq. (9) to its floor (~1e-4-1e-2) whatever N, so its tables show
-  noise; the published IK's error (0.2-0.8, the paper's range) is what a larger N lowers
-  (JSON ``table2_paper``, ``table3_paper``; their own goal lines; figure ``*_table2.png``).
+  Gauss-Newton polish brings eq. (9) to its floor (~1e-4-1e-2) whatever N, so its Table 2
+  ranks transients; the published IK leaves 0.2-0.7, the paper's range, for N to act on (JSON
+  ``table2_paper``, ``table3_paper``; their own goal lines; figure ``*_table2.png``).
 - Speed: success and time to the release against object speed for linear, sinusoid, circular.
 - IK: DE (paper / with Gauss-Newton polish) vs mink Jacobian IK on the first 20 grasps.
 - Cycle rate: the median ``track`` cycle (Algorithm 1 proper: IK for all N = 20 hypotheses,
@@ -76,7 +76,7 @@ from kopt_gym.io import atomic_path, to_jsonable  # noqa: E402
 TRACK_OBJECTS = ("big_can", "dishwash", "lego_toy")
 TRACKS = ("track_translate", "track_rotate")
 SECTIONS = ("table1", "baselines", "table2", "table3", "speed", "ik", "tables_paper")
-# tables_paper (Tables 2-3 with Algorithm 1 as published) adds ~6 min on 2 cores: the default
+# tables_paper (Tables 2-3 with Algorithm 1 as published) adds ~8 min on 2 cores: the default
 # run keeps to its 20-min budget without it
 DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "tables_paper")
 TABLES = ("table2", "table3", "table2_paper", "table3_paper")
