@@ -79,7 +79,9 @@ SECTIONS = ("table1", "baselines", "table2", "table3", "speed", "ik", "tables_pa
 # tables_paper (Tables 2-3 with Algorithm 1 as published) adds ~8 min on 2 cores: the default
 # run keeps to its 20-min budget without it
 DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "tables_paper")
-TABLES = ("table2", "table3", "table2_paper", "table3_paper")
+# Tables 2-3 per policy variant: (variant, suffix of its tables' tags and JSON keys)
+TABLE_VARIANTS = (("planner", ""), ("paper", "_paper"))
+TABLES = tuple(f"table{k}{suffix}" for _, suffix in TABLE_VARIANTS for k in (2, 3))
 BASELINES = ("scripted", "paper", "fixed_grasp", "always_switch", "jacobian_ik")
 
 
@@ -100,14 +102,15 @@ def table_jobs(sections: set, tracks: tuple, seeds: list[int], seconds: float) -
     ``table2`` or ``table3`` is wanted (Table 3's deltas only for ``table3``), Algorithm 1 as
     published (``paper``, tags ``table2_paper`` / ``table3_paper``) for ``tables_paper``;
     Table 3's delta_c = 0.2 is Table 2's N = 20 run."""
-    variants = [
-        ("planner", "", bool({"table2", "table3"} & sections), "table3" in sections),
-        ("paper", "_paper", "tables_paper" in sections, "tables_paper" in sections),
-    ]
+    wanted = {  # variant: (Table 2, Table 3)
+        "planner": (bool({"table2", "table3"} & sections), "table3" in sections),
+        "paper": ("tables_paper" in sections,) * 2,
+    }
     jobs = []
     for obj in TRACK_OBJECTS:
         for track in tracks:
-            for variant, suffix, table2, table3 in variants:
+            for variant, suffix in TABLE_VARIANTS:
+                table2, table3 = wanted[variant]
                 for n in (10, 20, 30) if table2 else ():
                     jobs.append((variant, obj, track, {},
                                  {"n_hypotheses": n, "permit_grasp": False}, seeds, seconds,
@@ -130,11 +133,12 @@ def track_tables(by_tag: dict[str, list]) -> dict[str, dict]:
             continue
         for obj in TRACK_OBJECTS:
             tables[name][obj][value] = _track_stats([r for job, r in items if job[1] == obj])
-    for name2, name3 in (("table2", "table3"), ("table2_paper", "table3_paper")):
+    for _, suffix in TABLE_VARIANTS:
+        table2, table3 = tables[f"table2{suffix}"], tables[f"table3{suffix}"]
         for obj in TRACK_OBJECTS:
-            if tables[name3][obj]:
-                cells = {**tables[name3][obj], "0.2": tables[name2][obj]["20"]}
-                tables[name3][obj] = {k: cells[k] for k in ("0.2", "0.4", "0.6", "0.8")}
+            if table3[obj]:
+                cells = {**table3[obj], "0.2": table2[obj]["20"]}
+                table3[obj] = {k: cells[k] for k in ("0.2", "0.4", "0.6", "0.8")}
     return tables
 
 
@@ -248,12 +252,13 @@ def main(argv: list[str] | None = None) -> dict:
 
     tables = track_tables(by_tag)
     table2, table3 = tables["table2"], tables["table3"]
+    paper_ran = any(tables["table2_paper"].values())
     per_cell = f"{len(tracks) * args.track_seeds} tracks of {track_seconds:g} s per cell"
     titled = [
         (f"Table 2: hypotheses N ({per_cell})", table2, "N"),
         (f"Table 3: switching threshold delta_c, N = 20 ({per_cell})", table3, "delta_c"),
     ]
-    if any(tables["table2_paper"].values()):
+    if paper_ran:
         titled += [(f"Table 2, {PAPER_TABLES} (`paper`): hypotheses N ({per_cell})",
                     tables["table2_paper"], "N"),
                    (f"Table 3, {PAPER_TABLES} (`paper`): switching threshold delta_c, N = 20 "
@@ -321,8 +326,8 @@ def main(argv: list[str] | None = None) -> dict:
             )
     out = {"table1": table1, "table1_overall": table1_overall, "table2": table2,
            "table3": table3,
-           **{name: tables[name] for name in ("table2_paper", "table3_paper")
-              if any(tables[name].values())},
+           **({name: tables[name] for name in ("table2_paper", "table3_paper")}
+              if paper_ran else {}),
            "speed": speed,
            "cycle_hz": cycle_hz, "env_step_ms": env_ms, "cycle_ms": cycle_ms,
            "cycle_ms_all_phases": all_cycle_ms,
