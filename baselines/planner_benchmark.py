@@ -25,7 +25,17 @@ from baselines.handover_benchmark import run_episode
 from kopt_gym.envs.handover.env import OUTCOMES
 from kopt_gym.io import atomic_path, to_jsonable
 
-__all__ = ["VARIANTS", "Job", "run_job", "run_jobs", "ik_comparison", "falls", "handover_goals"]
+__all__ = [
+    "VARIANTS",
+    "Job",
+    "run_job",
+    "run_jobs",
+    "ik_comparison",
+    "blocked_queries",
+    "global_planner_comparison",
+    "falls",
+    "handover_goals",
+]
 
 # Policy variants: keyword arguments of GraspPlannerPolicy ("scripted": the reference policy).
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -205,6 +215,92 @@ def _ik_stats(result, targets, times, geometry) -> dict[str, float]:
         "task_error_median": float(np.median(result.error)),
         "colliding": float(np.mean(result.collides)),
     }
+
+
+def blocked_queries(checker, joint_limits: np.ndarray, object_pose: np.ndarray, n: int,
+                    rng: np.random.Generator, clearance: float = 0.01,
+                    resolution: float = 0.02) -> list[tuple[np.ndarray, np.ndarray]]:  # fmt: skip
+    """``n`` (start, goal) joint configurations ``(7,)`` rad, each at least ``clearance`` m from
+    everything, whose straight segment collides (checked at ``resolution``): uniform samples in
+    the joint box, each paired with the first of its next 40 free samples it cannot reach
+    straight."""
+    from baselines.grasp_planner.planners import segment_free
+
+    low, high = np.asarray(joint_limits, dtype=float).T
+    queries: list[tuple[np.ndarray, np.ndarray]] = []
+    while len(queries) < n:
+        samples = rng.uniform(low, high, (1000, 7))
+        free = samples[~checker.check(samples, object_pose).collides(clearance)]
+        for i in range(len(free)):
+            for j in range(i + 1, min(i + 40, len(free))):
+                if not segment_free(checker, free[[i, j]], object_pose, 0.0, 0.0, resolution):
+                    queries.append((free[i], free[j]))
+                    break
+            if len(queries) == n:
+                break
+    return queries
+
+
+def global_planner_comparison(objects: Sequence[str] = ("big_can", "dishwash", "lego_toy"),
+                              queries_per_object: int = 5, seed: int = 0,
+                              margin: float = 0.005) -> dict[str, Any]:  # fmt: skip
+    """The seeded lazy roadmap (the policy's default global planner) against OMPL's PRM (its
+    time budget, 0.5 s, as the policy's) on the same blocked queries (:func:`blocked_queries`)
+    in each object's reset scene, the person's hand included: per planner the share solved,
+    median and largest seconds per query, the median path length (rad, summed joint-space
+    steps), the share of paths free at a 4x finer check (0.005 rad), and the share that came out
+    identical when the query was planned again by a new planner of the same settings; the env
+    step in the same process (the reference). OMPL's rows are left out without ``ompl``."""
+    from baselines.grasp_planner.planners import PRMPlanner, densify, ompl_available
+    from baselines.grasp_planner.roadmap import RoadmapPlanner
+
+    rng = np.random.default_rng(seed)
+    scenes = []
+    env_ms = []
+    for obj in objects:
+        env = gym.make("kopt_gym/Handover-v0", object=obj, motion="random")
+        _, info = env.reset(seed=seed)
+        base = env.unwrapped
+        checker, limits = base.collision_checker(), base.arm_kinematics().joint_limits
+        pose = info["object_pose"]
+        scenes += [(checker, limits, pose, q)
+                   for q in blocked_queries(checker, limits, pose, queries_per_object, rng)]  # fmt: skip
+        t0 = time.perf_counter()
+        for _ in range(30):
+            env.step(np.zeros(9, np.float32))
+        env_ms.append(1e3 * (time.perf_counter() - t0) / 30)
+        env.close()
+    makers: dict[str, Callable] = {
+        "roadmap": lambda checker, limits: RoadmapPlanner(checker, limits, margin=margin,
+                                                          seed=seed),  # fmt: skip
+    }
+    if ompl_available():
+        makers["ompl"] = lambda checker, limits: PRMPlanner(checker, limits, 0.5, margin=margin)
+    out: dict[str, Any] = {"queries": len(scenes), "env_step_ms": float(np.median(env_ms))}
+    for name, make in makers.items():
+        seconds, lengths, fine, same, solved = [], [], [], [], []
+        for checker, limits, pose, (start, goal) in scenes:
+            first, again = (make(checker, limits).plan(start, goal, pose, 0.0) for _ in range(2))
+            seconds += [first.seconds, again.seconds]
+            solved.append(first.path is not None)
+            same.append(
+                (first.path is None and again.path is None)
+                or (first.path is not None and again.path is not None
+                    and np.array_equal(first.path, again.path))
+            )  # fmt: skip
+            if first.path is not None:
+                lengths.append(float(np.linalg.norm(np.diff(first.path, axis=0), axis=1).sum()))
+                states = densify(first.path, 0.005)
+                fine.append(not checker.check(states, pose).collides(0.0).any())
+        out[name] = {
+            "solved": float(np.mean(solved)),
+            "seconds_median": float(np.median(seconds)),
+            "seconds_max": float(np.max(seconds)),
+            "path_rad_median": float(np.median(lengths)) if lengths else None,
+            "fine_free": float(np.mean(fine)) if fine else None,
+            "repeatable": float(np.mean(same)),
+        }
+    return out
 
 
 def falls(values: Sequence[float | None]) -> bool:

@@ -27,6 +27,10 @@
   ``table2_paper``, ``table3_paper``; their own goal lines; figure ``*_table2.png``).
 - Speed: success and time to the release against object speed for linear, sinusoid, circular.
 - IK: DE (paper / with Gauss-Newton polish) vs mink Jacobian IK on the first 20 grasps.
+- Global planner: the seeded lazy roadmap (the policy's default) vs OMPL's PRM (0.5 s budget)
+  on 5 blocked joint-space queries per tracked object's reset scene (1 object in ``--quick``),
+  each planned twice by new planners: solved, seconds per query (and per env step), path
+  length, a 4x finer collision re-check, and whether the second plan repeats the first.
 - Cycle rate: the median ``track`` cycle (Algorithm 1 proper: IK for all N = 20 hypotheses,
   selection, planning) of the Table 1 episodes and of Table 2's N = 20 episodes (continuous
   tracking), the slower of the two judged, against the env step in the same processes; beside
@@ -66,6 +70,7 @@ from baselines.planner_benchmark import (  # noqa: E402
     PAPER_TABLES,
     SAME_TRIALS,
     handover_goals,
+    global_planner_comparison,
     ik_comparison,
     outcome_counts,
     run_jobs,
@@ -75,7 +80,8 @@ from kopt_gym.io import atomic_path, to_jsonable  # noqa: E402
 
 TRACK_OBJECTS = ("big_can", "dishwash", "lego_toy")
 TRACKS = ("track_translate", "track_rotate")
-SECTIONS = ("table1", "baselines", "table2", "table3", "speed", "ik", "tables_paper")
+SECTIONS = ("table1", "baselines", "table2", "table3", "speed", "ik", "global_planner",
+            "tables_paper")
 # tables_paper (Tables 2-3 with Algorithm 1 as published) adds ~8 min on 2 cores: the default
 # run keeps to its 20-min budget without it
 DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "tables_paper")
@@ -324,6 +330,25 @@ def main(argv: list[str] | None = None) -> dict:
                 f"{row['rotation_deg_median']:.1f} | {row['task_error_median']:.4f} | "
                 f"{100 * row['colliding']:.0f} % |"
             )
+    prm = (global_planner_comparison(speed_objects, seed=args.seed)
+           if "global_planner" in sections else {})  # fmt: skip
+    if prm:
+        lines += ["", f"## Global planner: {prm['queries']} blocked queries, each planned twice",
+                  "", f"env step in the same process: {prm['env_step_ms']:.2f} ms", "",
+                  "| planner | solved | s per query (median, max) | median / env step | "
+                  "path rad (median) | free at 0.005 rad | second plan identical |",
+                  "|---|---|---|---|---|---|---|"]  # fmt: skip
+        for name in ("roadmap", "ompl"):
+            if name in prm:
+                row = prm[name]
+                path = "-" if row["path_rad_median"] is None else f"{row['path_rad_median']:.2f}"
+                fine = "-" if row["fine_free"] is None else f"{100 * row['fine_free']:.0f} %"
+                lines.append(
+                    f"| {name} | {100 * row['solved']:.0f} % | {row['seconds_median']:.3f}, "
+                    f"{row['seconds_max']:.3f} | "
+                    f"{1e3 * row['seconds_median'] / prm['env_step_ms']:.0f} | {path} | {fine} | "
+                    f"{100 * row['repeatable']:.0f} % |"
+                )
     out = {"table1": table1, "table1_overall": table1_overall, "table2": table2,
            "table3": table3,
            **({name: tables[name] for name in ("table2_paper", "table3_paper")}
@@ -332,7 +357,7 @@ def main(argv: list[str] | None = None) -> dict:
            "cycle_hz": cycle_hz, "env_step_ms": env_ms, "cycle_ms": cycle_ms,
            "cycle_ms_all_phases": all_cycle_ms,
            "cycle_ms_track": {name: v[0] for name, v in track_ms.items()},
-           "baselines": baselines, "ik": ik,
+           "baselines": baselines, "ik": ik, "global_planner": prm,
            "settings": {"seed": args.seed, "quick": quick, "episodes": episodes,
                         "baseline_episodes": base_episodes, "track_seconds": track_seconds,
                         "track_seeds": args.track_seeds,

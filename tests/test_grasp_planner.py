@@ -22,6 +22,7 @@ from baselines.grasp_planner.contact_model import (
 from baselines.grasp_planner.hypotheses import GraspHypotheses, pose_update
 from baselines.grasp_planner.ik import DifferentialEvolutionIK, IKSettings
 from baselines.grasp_planner.planners import PRMPlanner, densify, segment_free
+from baselines.grasp_planner.roadmap import RoadmapPlanner, edge_states
 from baselines.grasp_planner.selection import HysteresisSelector, use_global_planner
 from baselines.grasp_planner.task_space import task_space_error, trajectory_error
 from kopt_gym import geometry
@@ -132,38 +133,94 @@ def test_de_ik_is_batched_and_deterministic(scene):
 
 
 # ---------------------------------------------------------------------- PRM
-def test_prm_path_is_collision_free_at_a_fine_resolution(scene):
-    pytest.importorskip("ompl")
+@pytest.fixture(scope="module")
+def blocked_queries(scene):
+    """Start and goal configurations (each 1 cm clear of everything) whose straight segment
+    hits something, in the big can's reset scene."""
     base, obs, info, kinematics, checker = scene
     pose = info["object_pose"]
-    # start on one side of the object, goal on the other: the straight segment hits it
     rng = np.random.default_rng(0)
     low, high = kinematics.joint_limits.T
-    free, blocked = None, None
     samples = rng.uniform(low, high, (3000, 7))
-    ok = ~checker.check(samples, pose).collides(0.01)
-    candidates = samples[ok]
+    candidates = samples[~checker.check(samples, pose).collides(0.01)]
+    queries = []
     for i in range(len(candidates)):
         for j in range(i + 1, min(i + 40, len(candidates))):
             if not segment_free(checker, candidates[[i, j]], pose, 0.0, 0.0, 0.02):
-                free, blocked = candidates[i], candidates[j]
+                queries.append((candidates[i], candidates[j]))
                 break
-        if free is not None:
+        if len(queries) == 5:
             break
-    assert free is not None
+    assert len(queries) == 5
+    return queries
+
+
+def _assert_free_path(plan, start, goal, checker, pose):
+    assert plan.method == "prm" and plan.path is not None
+    assert np.allclose(plan.path[0], start) and np.allclose(plan.path[-1], goal)
+    states = densify(plan.path, 0.005)  # four times finer than the planner's own check
+    assert not checker.check(states, pose).collides(0.0).any()
+
+
+@pytest.mark.parametrize("planner_name", ["roadmap", "ompl"])
+def test_prm_path_is_collision_free_at_a_fine_resolution(scene, blocked_queries, planner_name):
+    base, obs, info, kinematics, checker = scene
+    pose = info["object_pose"]
     # a 5 mm margin: what the planner's 0.02 rad sampling guarantees is that margin at its
-    # states, not zero clearance everywhere (at margin 0, 1 of 150 paths dipped 2e-7 m into an
-    # obstacle between them)
-    planner = PRMPlanner(checker, kinematics.joint_limits, planning_time=2.0, margin=0.005)
-    # OMPL samples a new roadmap per query: every one of several must succeed (with OMPL's
-    # own, coarser motion check about one query in 20-40 returned a path the fine re-check
-    # rejected)
-    for _ in range(5):
-        plan = planner.plan(free, blocked, pose, 0.0)
-        assert plan.method == "prm" and plan.path is not None
-        assert np.allclose(plan.path[0], free) and np.allclose(plan.path[-1], blocked)
-        states = densify(plan.path, 0.005)  # four times finer than the planner's own check
-        assert not checker.check(states, pose).collides(0.0).any()
+    # states, not zero clearance everywhere (at margin 0, 1 of 150 OMPL paths dipped 2e-7 m
+    # into an obstacle between them)
+    if planner_name == "ompl":
+        pytest.importorskip("ompl")
+        planner = PRMPlanner(checker, kinematics.joint_limits, planning_time=2.0, margin=0.005)
+    else:
+        planner = RoadmapPlanner(checker, kinematics.joint_limits, margin=0.005)
+    # every one of several blocked queries must succeed (with OMPL's own, coarser motion
+    # check about one query in 20-40 returned a path the fine re-check rejected)
+    for start, goal in blocked_queries:
+        _assert_free_path(planner.plan(start, goal, pose, 0.0), start, goal, checker, pose)
+
+
+def test_the_roadmap_gives_the_same_path_for_the_same_seed_and_query_order(scene,
+                                                                           blocked_queries):  # fmt: skip
+    base, obs, info, kinematics, checker = scene
+    pose = info["object_pose"]
+
+    def paths(seed):
+        planner = RoadmapPlanner(checker, kinematics.joint_limits, margin=0.005, seed=seed)
+        return [planner.plan(a, b, pose, 0.0).path for a, b in blocked_queries]
+
+    first, again, other = paths(3), paths(3), paths(4)
+    assert all(np.array_equal(p, q) for p, q in zip(first, again, strict=True))
+    # another seed samples another roadmap (the shortcut may still meet the same corners)
+    assert any(p.shape != q.shape or not np.array_equal(p, q)
+               for p, q in zip(first, other, strict=True))  # fmt: skip
+    # a free straight segment needs no roadmap
+    start, goal = blocked_queries[0]
+    planner = RoadmapPlanner(checker, kinematics.joint_limits)
+    plan = planner.plan(start, start + 0.01, pose, 0.0)
+    assert plan.method == "direct" and planner.queries == 0
+
+
+def test_the_roadmap_edge_states_match_densify():
+    rng = np.random.default_rng(1)
+    a, b = rng.uniform(-1, 1, (4, 7)), rng.uniform(-1, 1, (4, 7))
+    b[2] = a[2] + 0.001  # one step: no interior state
+    states, edge = edge_states(a, b, 0.05)
+    for e in range(4):
+        assert np.allclose(states[edge == e], densify(np.stack([a[e], b[e]]), 0.05)[1:-1])
+
+
+def test_the_roadmap_refuses_bad_settings(scene):
+    base, obs, info, kinematics, checker = scene
+    with pytest.raises(InvalidArgumentError, match="samples_per_round"):
+        RoadmapPlanner(checker, kinematics.joint_limits, samples_per_round=0)
+    with pytest.raises(InvalidArgumentError, match="joint_limits"):
+        RoadmapPlanner(checker, kinematics.joint_limits[:6])
+    with pytest.raises(InvalidArgumentError, match="resolution"):
+        RoadmapPlanner(checker, kinematics.joint_limits, resolution=0.0)
+    with pytest.raises(InvalidArgumentError, match="start and goal"):
+        RoadmapPlanner(checker, kinematics.joint_limits).plan(np.zeros(6), np.zeros(7),
+                                                              info["object_pose"], 0.0)  # fmt: skip
 
 
 # ---------------------------------------------------------------------- grasp generation
@@ -283,6 +340,8 @@ def test_bad_input_gives_clear_errors():
         GraspPlannerPolicy(env, delta_w=-1.0)
     with pytest.raises(InvalidArgumentError, match="ik"):
         GraspPlannerPolicy(env, ik="newton")
+    with pytest.raises(InvalidArgumentError, match="global_planner 'rrt'; valid: roadmap, ompl"):
+        GraspPlannerPolicy(env, global_planner="rrt")
     with pytest.raises(InvalidArgumentError, match="grip_settle_time"):
         GraspPlannerPolicy(env, grip_settle_time=-0.1)
     with pytest.raises(InvalidArgumentError, match="regrasp_distance"):

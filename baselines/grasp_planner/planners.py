@@ -18,7 +18,15 @@ from kopt_gym.envs.handover.arm import ArmCollisionChecker
 from kopt_gym.errors import InvalidArgumentError
 from kopt_gym.optional import require
 
-__all__ = ["densify", "segment_free", "LocalPlanner", "PlanResult", "PRMPlanner", "ompl_available"]
+__all__ = [
+    "densify",
+    "least_clearance",
+    "segment_free",
+    "LocalPlanner",
+    "PlanResult",
+    "PRMPlanner",
+    "ompl_available",
+]
 
 
 def densify(path: np.ndarray, resolution: float) -> np.ndarray:
@@ -33,7 +41,9 @@ def densify(path: np.ndarray, resolution: float) -> np.ndarray:
     return np.concatenate(out)
 
 
-def _least_clearance(clearance) -> np.ndarray:
+def least_clearance(clearance) -> np.ndarray:
+    """``(B,)`` m: each configuration's smallest clearance to the table, the person's hand, the
+    object and the arm itself."""
     return np.minimum.reduce([clearance.min_table(), clearance.min_person(),
                               clearance.min_object(), clearance.self_collision])  # fmt: skip
 
@@ -54,7 +64,7 @@ def segment_free(
     person moved the object into the arm) as long as no later state is closer than the start:
     the arm may back out, never push further in."""
     states = densify(path, resolution)
-    least = _least_clearance(checker.check(states, object_pose, opening, person=person))
+    least = least_clearance(checker.check(states, object_pose, opening, person=person))
     required = min(margin, float(least[0])) if escape else margin
     return bool(np.all(least[1:] >= required)) and (escape or bool(least[0] >= margin))
 

@@ -52,6 +52,7 @@ from baselines.grasp_planner.feasibility import executable_hypotheses
 from baselines.grasp_planner.hypotheses import GraspHypotheses, backed_off
 from baselines.grasp_planner.ik import DifferentialEvolutionIK, IKSettings, JacobianIK
 from baselines.grasp_planner.planners import LocalPlanner, PRMPlanner, densify
+from baselines.grasp_planner.roadmap import RoadmapPlanner
 from baselines.grasp_planner.selection import (
     HysteresisSelector,
     check_threshold,
@@ -64,9 +65,12 @@ from kopt_gym.envs.handover.env import OBS_SLICES, HandoverEnv
 from kopt_gym.envs.handover.motions import min_jerk
 from kopt_gym.errors import InvalidArgumentError
 
-__all__ = ["GraspPlannerPolicy", "IK_METHODS", "CycleRecord"]
+__all__ = ["GraspPlannerPolicy", "IK_METHODS", "GLOBAL_PLANNERS", "CycleRecord"]
 
 IK_METHODS = ("de", "jacobian")
+# "roadmap": the seeded lazy PRM (baselines.grasp_planner.roadmap; the same path on any machine);
+# "ompl": OMPL's PRM for global_planning_time s (the path depends on the machine's speed)
+GLOBAL_PLANNERS = ("roadmap", "ompl")
 CLOSED_ON_NOTHING = 0.004  # m: a gripper opening below this holds nothing
 GRIP_STILL = 0.0005  # m per cycle: an opening changing less than this has stopped closing
 CLOSE_TIMEOUT = 1.5  # s: a close whose opening has not settled by then is abandoned
@@ -112,7 +116,11 @@ class GraspPlannerPolicy:
             ``delta_w`` so that hysteresis does not keep such a grasp).
         collision_margin: m of clearance the IK keeps (the person's hand: ``IKSettings``).
         collision_penalty: eq. (8) units added to a colliding waypoint's error.
-        global_planning_time: PRM time budget (s).
+        global_planner: ``"roadmap"`` (the default: a seeded lazy PRM with batched collision
+            queries, :class:`.roadmap.RoadmapPlanner`; reproducible) or ``"ompl"`` (OMPL's
+            ``PRM`` for ``global_planning_time``, :class:`.planners.PRMPlanner`; needs the
+            ``[planner]`` extra).
+        global_planning_time: OMPL's PRM time budget (s; ``global_planner="ompl"`` only).
         replan_interval: s of local steps after a failed PRM query before the next one (each
             query may take ``global_planning_time``; retrying every cycle stalls the control
             loop).
@@ -177,6 +185,7 @@ class GraspPlannerPolicy:
         unreachable_penalty: float = 5.0,
         collision_margin: float = 0.005,
         collision_penalty: float = 10.0,
+        global_planner: str = "roadmap",
         global_planning_time: float = 0.5,
         planner_margin: float = 0.0,
         replan_interval: float = 0.5,
@@ -200,6 +209,10 @@ class GraspPlannerPolicy:
             raise InvalidArgumentError("delta_c must be > 0 rad^2 (paper: 0.2)")
         if ik not in IK_METHODS:
             raise InvalidArgumentError(f"unknown ik {ik!r}; valid: {', '.join(IK_METHODS)}")
+        if global_planner not in GLOBAL_PLANNERS:
+            raise InvalidArgumentError(
+                f"unknown global_planner {global_planner!r}; valid: {', '.join(GLOBAL_PLANNERS)}"
+            )
         self.env = _base_env(env_or_spec)
         if self.env.control != "delta":
             raise InvalidArgumentError(
@@ -229,6 +242,7 @@ class GraspPlannerPolicy:
         )  # fmt: skip
         self.ik_settings = settings
         self.seed = seed
+        self.global_planner = global_planner
         self.global_planning_time = float(global_planning_time)
         self.planner_margin = check_threshold("planner_margin", planner_margin, 0.0, 0.1)
         self.replan_interval = check_threshold("replan_interval", replan_interval, 0.0, 10.0)
@@ -320,8 +334,12 @@ class GraspPlannerPolicy:
             else None
         )  # fmt: skip
         self.local = LocalPlanner(self.checker, self.max_step, margin=self.planner_margin)
-        self.prm = PRMPlanner(self.checker, self.kinematics.joint_limits,
-                              self.global_planning_time, margin=self.planner_margin)  # fmt: skip
+        if self.global_planner == "ompl":
+            self.prm = PRMPlanner(self.checker, self.kinematics.joint_limits,
+                                  self.global_planning_time, margin=self.planner_margin)  # fmt: skip
+        else:
+            self.prm = RoadmapPlanner(self.checker, self.kinematics.joint_limits,
+                                      margin=self.planner_margin, seed=self.seed)  # fmt: skip
         self.command = np.clip(obs["observation"][OBS_SLICES["joint_angles"]], self.low, self.high)
         self.flipped = np.zeros(len(self.hypotheses), dtype=bool)
         self.rejected = np.zeros(len(self.hypotheses), dtype=bool)
