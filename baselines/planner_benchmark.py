@@ -263,16 +263,17 @@ def global_planner_comparison(objects: Sequence[str] = ("big_can", "dishwash", "
         base = env.unwrapped
         checker, limits = base.collision_checker(), base.arm_kinematics().joint_limits
         pose = info["object_pose"]
-        scenes += [(checker, limits, pose, q)
-                   for q in blocked_queries(checker, limits, pose, queries_per_object, rng)]  # fmt: skip
+        queries = blocked_queries(checker, limits, pose, queries_per_object, rng)
+        scenes += [(checker, limits, pose, q) for q in queries]
         t0 = time.perf_counter()
         for _ in range(30):
             env.step(np.zeros(9, np.float32))
         env_ms.append(1e3 * (time.perf_counter() - t0) / 30)
         env.close()
     makers: dict[str, Callable] = {
-        "roadmap": lambda checker, limits: RoadmapPlanner(checker, limits, margin=margin,
-                                                          seed=seed),  # fmt: skip
+        "roadmap": lambda checker, limits: RoadmapPlanner(
+            checker, limits, margin=margin, seed=seed
+        ),  # fmt: skip
     }
     if ompl_available():
         makers["ompl"] = lambda checker, limits: PRMPlanner(checker, limits, 0.5, margin=margin)

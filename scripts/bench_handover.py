@@ -69,8 +69,8 @@ from baselines.handover_benchmark import MOTION_SETTINGS  # noqa: E402
 from baselines.planner_benchmark import (  # noqa: E402
     PAPER_TABLES,
     SAME_TRIALS,
-    handover_goals,
     global_planner_comparison,
+    handover_goals,
     ik_comparison,
     outcome_counts,
     run_jobs,
@@ -80,8 +80,16 @@ from kopt_gym.io import atomic_path, to_jsonable  # noqa: E402
 
 TRACK_OBJECTS = ("big_can", "dishwash", "lego_toy")
 TRACKS = ("track_translate", "track_rotate")
-SECTIONS = ("table1", "baselines", "table2", "table3", "speed", "ik", "global_planner",
-            "tables_paper")
+SECTIONS = (
+    "table1",
+    "baselines",
+    "table2",
+    "table3",
+    "speed",
+    "ik",
+    "global_planner",
+    "tables_paper",
+)
 # tables_paper (Tables 2-3 with Algorithm 1 as published) adds ~8 min on 2 cores: the default
 # run keeps to its 20-min budget without it
 DEFAULT_SECTIONS = tuple(s for s in SECTIONS if s != "tables_paper")

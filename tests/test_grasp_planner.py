@@ -180,8 +180,7 @@ def test_prm_path_is_collision_free_at_a_fine_resolution(scene, blocked_queries,
         _assert_free_path(planner.plan(start, goal, pose, 0.0), start, goal, checker, pose)
 
 
-def test_the_roadmap_gives_the_same_path_for_the_same_seed_and_query_order(scene,
-                                                                           blocked_queries):  # fmt: skip
+def test_the_roadmap_gives_the_same_path_for_the_same_seed_and_query_order(scene, blocked_queries):
     base, obs, info, kinematics, checker = scene
     pose = info["object_pose"]
 

@@ -335,11 +335,15 @@ class GraspPlannerPolicy:
         )  # fmt: skip
         self.local = LocalPlanner(self.checker, self.max_step, margin=self.planner_margin)
         if self.global_planner == "ompl":
-            self.prm = PRMPlanner(self.checker, self.kinematics.joint_limits,
-                                  self.global_planning_time, margin=self.planner_margin)  # fmt: skip
+            self.prm = PRMPlanner(
+                self.checker, self.kinematics.joint_limits, self.global_planning_time,
+                margin=self.planner_margin,
+            )  # fmt: skip
         else:
-            self.prm = RoadmapPlanner(self.checker, self.kinematics.joint_limits,
-                                      margin=self.planner_margin, seed=self.seed)  # fmt: skip
+            self.prm = RoadmapPlanner(
+                self.checker, self.kinematics.joint_limits, margin=self.planner_margin,
+                seed=self.seed,
+            )  # fmt: skip
         self.command = np.clip(obs["observation"][OBS_SLICES["joint_angles"]], self.low, self.high)
         self.flipped = np.zeros(len(self.hypotheses), dtype=bool)
         self.rejected = np.zeros(len(self.hypotheses), dtype=bool)
