@@ -101,8 +101,15 @@ def run_job(job: Job) -> dict[str, Any]:
     return {"job": list(job), "episodes": episodes}
 
 
+# Part of every cached job's key: raised when the policy's defaults change what a job computes
+# (2: the seeded roadmap replaced OMPL's PRM as the default global planner, Dec 24), so a rerun
+# under --out never resumes from results of the code before
+RESULTS_VERSION = 2
+
+
 def _key(job: Job) -> str:
-    return hashlib.sha1(json.dumps(to_jsonable(job), sort_keys=True).encode()).hexdigest()[:16]
+    keyed = [RESULTS_VERSION, to_jsonable(job)]
+    return hashlib.sha1(json.dumps(keyed, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def run_jobs(

@@ -137,21 +137,14 @@ def test_de_ik_is_batched_and_deterministic(scene):
 def blocked_queries(scene):
     """Start and goal configurations (each 1 cm clear of everything) whose straight segment
     hits something, in the big can's reset scene."""
+    from baselines.planner_benchmark import blocked_queries
+
     base, obs, info, kinematics, checker = scene
-    pose = info["object_pose"]
     rng = np.random.default_rng(0)
-    low, high = kinematics.joint_limits.T
-    samples = rng.uniform(low, high, (3000, 7))
-    candidates = samples[~checker.check(samples, pose).collides(0.01)]
-    queries = []
-    for i in range(len(candidates)):
-        for j in range(i + 1, min(i + 40, len(candidates))):
-            if not segment_free(checker, candidates[[i, j]], pose, 0.0, 0.0, 0.02):
-                queries.append((candidates[i], candidates[j]))
-                break
-        if len(queries) == 5:
-            break
-    assert len(queries) == 5
+    queries = blocked_queries(checker, kinematics.joint_limits, info["object_pose"], 5, rng)
+    for start, goal in queries:
+        assert not segment_free(checker, np.stack([start, goal]), info["object_pose"], 0.0)
+        assert not checker.check(np.stack([start, goal]), info["object_pose"]).collides(0.01).any()
     return queries
 
 
@@ -483,6 +476,26 @@ def test_bench_handover_cycle_rate_takes_each_experiments_median_track_cycle():
               "Table 2, N = 20": [ep(25.0), ep(27.0)], "empty": [ep(None)]}  # fmt: skip
     rows = bench_handover._track_cycles(groups)
     assert rows == {"Table 1": (12.0, 10.0, 30.0, 3), "Table 2, N = 20": (26.0, 25.0, 27.0, 2)}
+
+
+def test_handover_jobs_resume_from_the_cache_but_not_across_a_results_version(
+    tmp_path, monkeypatch
+):
+    from baselines import planner_benchmark as pb
+
+    job = ("planner", "can", "track_rotate", {}, {"n_hypotheses": 2, "permit_grasp": False},
+           [0], 1.0, "t")  # fmt: skip
+    first = pb.run_jobs([job], tmp_path, workers=1)
+    assert len(list(tmp_path.glob("*.json"))) == 1
+
+    def must_not_run(job):
+        raise AssertionError("a cached job was run again")
+
+    monkeypatch.setattr(pb, "run_job", must_not_run)
+    assert pb.run_jobs([job], tmp_path, workers=1) == first  # resumed
+    monkeypatch.setattr(pb, "RESULTS_VERSION", pb.RESULTS_VERSION + 1)
+    with pytest.raises(AssertionError, match="run again"):  # older results are not reused
+        pb.run_jobs([job], tmp_path, workers=1)
 
 
 def test_bench_handover_runs_tables_2_3_for_the_published_algorithm_only_when_asked():
