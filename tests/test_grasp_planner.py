@@ -193,6 +193,16 @@ def test_the_roadmap_gives_the_same_path_for_the_same_seed_and_query_order(scene
     assert plan.method == "direct" and planner.queries == 0
 
 
+def test_the_global_planner_comparison_finds_the_roadmap_repeatable_and_free():
+    from baselines.planner_benchmark import global_planner_comparison
+
+    out = global_planner_comparison(("big_can",), queries_per_object=2, seed=1)
+    assert out["queries"] == 2 and out["env_step_ms"] > 0
+    row = out["roadmap"]
+    assert row["solved"] == 1.0 and row["fine_free"] == 1.0 and row["repeatable"] == 1.0
+    assert 0 < row["seconds_median"] <= row["seconds_max"] and row["path_rad_median"] > 0
+
+
 def test_the_roadmap_edge_states_match_densify():
     rng = np.random.default_rng(1)
     a, b = rng.uniform(-1, 1, (4, 7)), rng.uniform(-1, 1, (4, 7))
