@@ -22,6 +22,7 @@ __all__ = [
     "densify",
     "least_clearance",
     "segment_free",
+    "straight_query",
     "LocalPlanner",
     "PlanResult",
     "PRMPlanner",
@@ -67,6 +68,29 @@ def segment_free(
     least = least_clearance(checker.check(states, object_pose, opening, person=person))
     required = min(margin, float(least[0])) if escape else margin
     return bool(np.all(least[1:] >= required)) and (escape or bool(least[0] >= margin))
+
+
+def straight_query(
+    checker: ArmCollisionChecker,
+    start: np.ndarray,
+    goal: np.ndarray,
+    joint_limits: np.ndarray,
+    object_pose: np.ndarray,
+    opening: float,
+    margin: float,
+    resolution: float,
+    person: bool,
+) -> tuple[np.ndarray, bool]:
+    """A global query's ends, shape-checked and clipped to ``joint_limits`` ``(7, 2)``, as the
+    straight path ``(2, 7)``, and whether that segment is free (then no roadmap is needed)."""
+    start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
+    if start.shape != (7,) or goal.shape != (7,):
+        raise InvalidArgumentError(
+            f"start and goal must be (7,) joint angles, got {start.shape} and {goal.shape}"
+        )
+    low, high = np.asarray(joint_limits, dtype=float).T
+    direct = np.clip(np.stack([start, goal]), low, high)
+    return direct, segment_free(checker, direct, object_pose, opening, margin, resolution, person)
 
 
 class LocalPlanner:
@@ -199,12 +223,11 @@ class PRMPlanner:
         """A collision-free joint path from ``start`` to ``goal`` (7,) with the object at
         ``object_pose``, or ``PlanResult(None, "failed", ...)``."""
         t0 = time.perf_counter()
-        start = np.clip(np.asarray(start, dtype=float), *self.limits.T)
-        goal = np.clip(np.asarray(goal, dtype=float), *self.limits.T)
-        direct = np.stack([start, goal])
-        if segment_free(self.checker, direct, object_pose, opening, self.margin,
-                        self.resolution, person):  # fmt: skip
+        direct, free = straight_query(self.checker, start, goal, self.limits, object_pose,
+                                      opening, self.margin, self.resolution, person)  # fmt: skip
+        if free:
             return PlanResult(direct, "direct", time.perf_counter() - t0)
+        start, goal = direct
         if not (self._valid(goal, object_pose, opening, person)) or not self._valid(
             start, object_pose, opening, person
         ):  # a colliding start is left to the local planner's escape

@@ -30,7 +30,13 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from baselines.grasp_planner.planners import PlanResult, densify, least_clearance, segment_free
+from baselines.grasp_planner.planners import (
+    PlanResult,
+    densify,
+    least_clearance,
+    segment_free,
+    straight_query,
+)
 from kopt_gym.envs.handover.arm import ArmCollisionChecker
 from kopt_gym.errors import InvalidArgumentError
 
@@ -123,15 +129,9 @@ class RoadmapPlanner:
         """A collision-free joint path ``(W, 7)`` from ``start`` to ``goal`` (7,) rad with the
         object at ``object_pose`` (7,) world, or ``PlanResult(None, "failed", ...)``."""
         t0 = time.perf_counter()
-        start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
-        if start.shape != (7,) or goal.shape != (7,):
-            raise InvalidArgumentError(
-                f"start and goal must be (7,) joint angles, got {start.shape} and {goal.shape}"
-            )
-        start, goal = np.clip(start, *self.limits.T), np.clip(goal, *self.limits.T)
-        direct = np.stack([start, goal])
-        if segment_free(self.checker, direct, object_pose, opening, self.margin,
-                        self.resolution, person):  # fmt: skip
+        direct, free = straight_query(self.checker, start, goal, self.limits, object_pose,
+                                      opening, self.margin, self.resolution, person)  # fmt: skip
+        if free:
             return PlanResult(direct, "direct", time.perf_counter() - t0)
         if not self._free_states(direct, object_pose, opening, person).all():
             # a colliding start is left to the local planner's escape
