@@ -17,7 +17,10 @@ query, densified at ``resolution`` exactly as :func:`segment_free` does); an edg
 is removed and the search repeated. Nodes are joined to their ``k = ceil(e (1 + 1/7) ln M)``
 nearest neighbours (PRM*'s rule, the one OMPL's ``PRMstar`` uses; ``M`` nodes). The path is then
 shortened greedily (from each kept state, the farthest later state it sees in a straight free
-segment, all candidates in one query) and re-checked as a whole.
+segment, all candidates in one query), first through the route's nodes and then through states
+0.25 rad apart along what is left (corners cut between nodes: on 30 blocked big-can queries the
+median path went from 17.6 to 14.4 rad of summed joint steps, OMPL's simplified PRM paths 15.7,
+for about twice the time), and re-checked as a whole.
 """
 
 from __future__ import annotations
