@@ -19,8 +19,8 @@ nearest neighbours (PRM*'s rule, the one OMPL's ``PRMstar`` uses; ``M`` nodes). 
 shortened greedily (from each kept state, the farthest later state it sees in a straight free
 segment, all candidates in one query), first through the route's nodes and then through states
 0.25 rad apart along what is left (corners cut between nodes: on 30 blocked big-can queries the
-median path went from 17.6 to 14.4 rad of summed joint steps, OMPL's simplified PRM paths 15.7,
-for about twice the time), and re-checked as a whole.
+median path went from 17.6 to 14.4 rad of summed absolute joint changes, against 15.7 for OMPL's
+simplified PRM paths, for about twice the time), and re-checked as a whole.
 """
 
 from __future__ import annotations
