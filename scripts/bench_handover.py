@@ -325,6 +325,16 @@ def main(argv: list[str] | None = None) -> dict:
                 f"- every cycle of the Table 1 episodes (approach, close and hold included): "
                 f"{all_cycle_ms:.1f} ms = {1e3 / all_cycle_ms:.1f} Hz"
             )
+        summaries = [e["summary"] for e in planner_eps + table2_eps]
+        if summaries and all("global_queries" in s for s in summaries):
+            longest = [s["global_plan_ms_max"] for s in summaries if s["global_plan_ms_max"]]
+            calls = sum(s["global_queries"] for s in summaries)
+            built = sum(s["global_roadmap_queries"] for s in summaries)
+            lines.append(
+                f"- global planner over these episodes: {calls} calls, {built} with a blocked "
+                f"straight segment (a roadmap built), the longest "
+                + (f"{max(longest):.0f} ms" if longest else "-")
+            )
     ik = ik_comparison(seed=args.seed) if "ik" in sections else {}
     if ik:
         lines += ["", "## IK: DE vs Jacobian (mink), approach + grip waypoints of 20 grasps", "",

@@ -441,7 +441,6 @@ def test_a_grip_that_closes_off_its_expected_width_or_never_settles_is_rejected(
 
 @pytest.mark.slow
 def test_a_short_handover_of_a_slowly_moving_can_succeeds():
-    pytest.importorskip("ompl")
     from baselines.grasp_planner.policy import GraspPlannerPolicy
 
     env = gym.make("kopt_gym/Handover-v0", object="can", motion="random", speed=0.03)
@@ -470,6 +469,10 @@ def test_a_short_handover_of_a_slowly_moving_can_succeeds():
     # the track cycles (Algorithm 1 proper) are a subset, and dearer than the hold cycles
     assert 0 < summary["track_cycles"] < summary["cycles"]
     assert summary["track_cycle_ms_median"] > summary["cycle_ms_median"]
+    # the global planner's calls: at least the first switch; a roadmap only for blocked ones
+    assert summary["global_queries"] >= 1
+    assert 0 <= summary["global_roadmap_queries"] <= summary["global_queries"]
+    assert (summary["global_plan_ms_max"] is None) == (summary["global_roadmap_queries"] == 0)
 
 
 def test_bench_handover_cycle_rate_takes_each_experiments_median_track_cycle():

@@ -498,6 +498,7 @@ class GraspPlannerPolicy:
                 self.path = None
                 nxt, _ = self.local.step(self.command, goal, object_pose, opening, person)
             record["plan_method"] = plan.method
+            record["plan_seconds"] = plan.seconds
         else:
             planner = "local"
             self.path = None
@@ -659,10 +660,14 @@ class GraspPlannerPolicy:
         ``close``, ``hold``, ``retreat``; for a failed episode, where it failed).
         ``cycle_ms_*`` cover every cycle (a closed gripper's ``hold`` cycles cost almost
         nothing); ``track_cycle_ms_median`` only the ``track`` cycles, Algorithm 1 proper
-        (hypothesis update, IK for all N, selection and planning)."""
+        (hypothesis update, IK for all N, selection and planning). ``global_queries``: global
+        planner calls; ``global_roadmap_queries`` those whose straight segment was blocked (a
+        roadmap was built), ``global_plan_ms_max`` the longest of them (None: none)."""
         track = [r for r in self.records if r["phase"] == "track" and "error" in r]
         cycle = np.array([r["cycle_seconds"] for r in self.records]) if self.records else None
         tracking = [r["cycle_seconds"] for r in self.records if r["phase"] == "track"]
+        plans = [r for r in self.records if "plan_method" in r]
+        roadmap = [r["plan_seconds"] for r in plans if r["plan_method"] != "direct"]
         return {
             "switches": self.switches,
             "changes": self.selector.changes,
@@ -681,6 +686,9 @@ class GraspPlannerPolicy:
             "cycle_ms_mean": None if cycle is None else 1e3 * float(np.mean(cycle)),
             "track_cycles": len(tracking),
             "track_cycle_ms_median": 1e3 * float(np.median(tracking)) if tracking else None,
+            "global_queries": len(plans),
+            "global_roadmap_queries": len(roadmap),
+            "global_plan_ms_max": 1e3 * max(roadmap) if roadmap else None,
         }
 
     def markers(self) -> list[tuple[np.ndarray, str]]:
