@@ -80,9 +80,11 @@ def straight_query(
     margin: float,
     resolution: float,
     person: bool,
-) -> tuple[np.ndarray, bool]:
+) -> tuple[np.ndarray, bool, bool]:
     """A global query's ends, shape-checked and clipped to ``joint_limits`` ``(7, 2)``, as the
-    straight path ``(2, 7)``, and whether that segment is free (then no roadmap is needed)."""
+    straight path ``(2, 7)``; whether that segment is free at ``resolution`` (then no roadmap
+    is needed, as :func:`segment_free`); whether both ends keep ``margin`` (from the same
+    collision query)."""
     start, goal = np.asarray(start, dtype=float), np.asarray(goal, dtype=float)
     if start.shape != (7,) or goal.shape != (7,):
         raise InvalidArgumentError(
@@ -90,7 +92,9 @@ def straight_query(
         )
     low, high = np.asarray(joint_limits, dtype=float).T
     direct = np.clip(np.stack([start, goal]), low, high)
-    return direct, segment_free(checker, direct, object_pose, opening, margin, resolution, person)
+    states = densify(direct, resolution)  # start first, goal last
+    kept = least_clearance(checker.check(states, object_pose, opening, person=person)) >= margin
+    return direct, bool(kept.all()), bool(kept[0] and kept[-1])
 
 
 class LocalPlanner:
@@ -223,15 +227,15 @@ class PRMPlanner:
         """A collision-free joint path from ``start`` to ``goal`` (7,) with the object at
         ``object_pose``, or ``PlanResult(None, "failed", ...)``."""
         t0 = time.perf_counter()
-        direct, free = straight_query(self.checker, start, goal, self.limits, object_pose,
-                                      opening, self.margin, self.resolution, person)  # fmt: skip
+        direct, free, ends_free = straight_query(
+            self.checker, start, goal, self.limits, object_pose, opening, self.margin,
+            self.resolution, person,
+        )  # fmt: skip
         if free:
             return PlanResult(direct, "direct", time.perf_counter() - t0)
-        start, goal = direct
-        if not (self._valid(goal, object_pose, opening, person)) or not self._valid(
-            start, object_pose, opening, person
-        ):  # a colliding start is left to the local planner's escape
+        if not ends_free:  # a colliding start is left to the local planner's escape
             return PlanResult(None, "failed", time.perf_counter() - t0)
+        start, goal = direct
         ob, og = self._ob, self._og
         setup = og.SimpleSetup(self.space)
 

@@ -132,12 +132,13 @@ class RoadmapPlanner:
         """A collision-free joint path ``(W, 7)`` from ``start`` to ``goal`` (7,) rad with the
         object at ``object_pose`` (7,) world, or ``PlanResult(None, "failed", ...)``."""
         t0 = time.perf_counter()
-        direct, free = straight_query(self.checker, start, goal, self.limits, object_pose,
-                                      opening, self.margin, self.resolution, person)  # fmt: skip
+        direct, free, ends_free = straight_query(
+            self.checker, start, goal, self.limits, object_pose, opening, self.margin,
+            self.resolution, person,
+        )  # fmt: skip
         if free:
             return PlanResult(direct, "direct", time.perf_counter() - t0)
-        if not self._free_states(direct, object_pose, opening, person).all():
-            # a colliding start is left to the local planner's escape
+        if not ends_free:  # a colliding start is left to the local planner's escape
             return PlanResult(None, "failed", time.perf_counter() - t0)
         rng = np.random.default_rng([self.seed, self.queries])
         self.queries += 1
