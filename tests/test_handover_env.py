@@ -61,6 +61,11 @@ def test_bad_arguments_list_the_valid_values():
             _make(tracker_hz=hz)
     with pytest.raises(InvalidArgumentError, match="valid modes: delta, absolute"):
         _make(control="torque")
+    for force in (0.0, -5.0, float("nan")):
+        with pytest.raises(InvalidArgumentError, match="grasp_force must be a finite number > 0"):
+            _make(grasp_force=force)
+    with pytest.raises(InvalidArgumentError, match="at most 140 N"):
+        _make(grasp_force=200.0)
     with pytest.raises(InvalidArgumentError, match="valid keys"):
         _make(motion_params={"wobble": 1.0})
     env = _make()
@@ -163,9 +168,16 @@ def test_gripper_stroke_and_the_release_needs_a_closed_grasp():
     assert not info["released"] and not terminated
     close = HOLD.copy()
     close[7] = -1.0
+    openings = [info["gripper_opening"]]
     for _ in range(45):
         _, _, _, _, info = env.step(close)
+        openings.append(info["gripper_opening"])
     assert info["gripper_opening"] < 0.003  # closed on nothing
+    # the jaws close at the Franka Hand's 0.1 m/s: 68 mm in about 0.68 s, not in one step
+    per_step = -np.diff(openings)
+    assert per_step.max() < 0.1 * env.dt * 1.15
+    closed = int(np.argmax(np.asarray(openings) < 0.003))
+    assert 0.6 <= closed * env.dt <= 0.85
     assert env.data.eq_active[env.model.equality("person_grip").id] == 1
 
 

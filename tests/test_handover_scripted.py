@@ -8,6 +8,7 @@ import pytest
 
 import kopt_gym  # noqa: F401  (registers the envs)
 from kopt_gym import geometry
+from kopt_gym.envs.handover import robot
 from kopt_gym.errors import InvalidArgumentError
 
 pytest.importorskip("mink")
@@ -40,6 +41,44 @@ def test_scripted_policy_takes_a_slowly_moving_can(control):
         assert info["time"] - released_at == pytest.approx(2.0, abs=env.unwrapped.dt)
         assert geometry.position_error(info["tool_pose"], info["object_pose"]) < 0.08
         assert policy.history[-3:] == ["approach", "close", "hold"]
+
+
+def _jaw_forces(env) -> np.ndarray:
+    """(2,) N: the normal force each finger presses the object with."""
+    import mujoco
+
+    model, data = env.model, env.data
+    fingers = [model.body(f"robot/{name}").id for name in robot.FINGER_BODIES]
+    obj = model.body("object").id
+    forces, wrench = np.zeros(2), np.zeros(6)
+    for i in range(data.ncon):
+        bodies = model.geom_bodyid[[data.contact[i].geom1, data.contact[i].geom2]]
+        for k, finger in enumerate(fingers):
+            if finger in bodies and obj in bodies:
+                mujoco.mj_contactForce(model, data, i, wrench)
+                forces[k] += wrench[0]
+    return forces
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("grasp_force", [30.0, 70.0])
+def test_the_closed_jaws_squeeze_with_the_grasp_force(grasp_force):
+    env = gym.make("kopt_gym/Handover-v0", object="can", motion="random", speed=0.03,
+                   grasp_force=grasp_force)  # fmt: skip
+    policy = ScriptedHandoverPolicy(env)
+    obs, info = env.reset(seed=0)
+    policy.reset(obs, info)
+    forces = []
+    while True:
+        obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+        if info["released"]:
+            forces.append(_jaw_forces(env.unwrapped))
+        if terminated or truncated:
+            break
+    assert info["outcome"] == "success"
+    # each jaw presses with the grasp force while the arm holds the object (the last second)
+    held = np.array(forces[-30:])
+    np.testing.assert_allclose(np.median(held, axis=0), grasp_force, rtol=0.15)
 
 
 @pytest.mark.slow

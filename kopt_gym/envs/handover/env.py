@@ -146,6 +146,9 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
       caller set ``camera_position`` / ``camera_target``. ``tracker_noise_scale`` (1.0)
       multiplies the error sizes (0 is a perfect tracker).
     - ``control`` (``"delta"`` | ``"absolute"``).
+    - ``grasp_force`` (float, 70 N): the force each jaw presses the object with once the gripper
+      closes on it, in (0, 140] (the Franka Hand's continuous and maximum force); the jaws move
+      at the Hand's 0.05 m/s per finger (see :mod:`~kopt_gym.envs.handover.robot`).
     - ``episode_seconds`` (30.0), ``hold_seconds`` (2.0).
     - ``scan_on_reset`` (True): scan the object at reset (``depth_camera``: a DepthCamera).
     - ``reward_type`` (``"sparse"``), ``distance_threshold`` (0.05 m), ``joint_noise`` (0.05).
@@ -186,6 +189,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         tracker_noise: TrackerNoise | str | dict[str, Any] | None = None,
         tracker_noise_scale: float = 1.0,
         control: str = "delta",
+        grasp_force: float = robot.GRASP_FORCE,
         episode_seconds: float = 30.0,
         hold_seconds: float = 2.0,
         scan_on_reset: bool = True,
@@ -220,6 +224,12 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
             raise InvalidArgumentError(
                 f"unknown control {control!r}; valid modes: {', '.join(CONTROL_MODES)}"
             )
+        _check_number("grasp_force", grasp_force, low=0.0, strict=True, unit="N")
+        if grasp_force > robot.MAX_GRASP_FORCE:
+            raise InvalidArgumentError(
+                f"grasp_force must be at most {robot.MAX_GRASP_FORCE:g} N (the Franka Hand's "
+                f"maximum), got {grasp_force!r}"
+            )
         _check_number("episode_seconds", episode_seconds, low=1.0, unit="s")
         _check_number("hold_seconds", hold_seconds, low=0.0, unit="s")
         if reward_type not in ("sparse", "dense"):
@@ -237,7 +247,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
 
         utils.EzPickle.__init__(
             self, object, motion, speed, angular_speed, motion_params, tracker_hz,
-            tracker_latency, tracker_noise, tracker_noise_scale, control, episode_seconds,
+            tracker_latency, tracker_noise, tracker_noise_scale, control, grasp_force, episode_seconds,
             hold_seconds, scan_on_reset, depth_camera, reward_type, distance_threshold,
             joint_noise, render_mode, width, height, camera_name, default_camera_config,
         )  # fmt: skip
@@ -246,6 +256,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         self.motion_params = params
         self.tracker_hz = float(tracker_hz)
         self.control = control
+        self.grasp_force = float(grasp_force)
         self.episode_seconds = float(episode_seconds)
         self.hold_seconds = float(hold_seconds)
         self.scan_on_reset = bool(scan_on_reset)
@@ -285,6 +296,10 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         self._grip_offset = grip_offset(self.object_info)
         self._hand_in_object = geometry.inverse(self._grip_offset)
         self._path_dt = self.model.opt.timestep * PERSON_SUBSTEPS
+        # each jaw presses with half the one actuator's force (finger 2 follows by the coupling)
+        self.model.actuator_forcerange[self._gripper] = (-2.0 * grasp_force, 2.0 * grasp_force)
+        self._finger_step = robot.FINGER_SPEED * self._path_dt  # m per finger per chunk
+        self._gripper_target = robot.MAX_OPENING / 2  # m, one finger's servo target
         self._sparse = reward_type == "sparse"
         self._reset_options: dict[str, Any] = {}
         self._kinematics: ArmKinematics | None = None
@@ -436,6 +451,7 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         self._targets = arm.copy()
         self.data.ctrl[:7] = arm
         self.data.ctrl[self._gripper] = robot.MAX_OPENING / 2
+        self._gripper_target = robot.MAX_OPENING / 2  # m, one finger's servo target
         mujoco.mj_forward(self.model, self.data)
 
         object_pose = self._object_pose()
@@ -466,18 +482,23 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
         self._targets = targets = np.minimum(np.maximum(targets, low), high)
         ctrl = self._ctrl
         ctrl[:7] = targets
-        ctrl[self._gripper] = (action[7] + 1.0) * 0.25 * robot.MAX_OPENING
+        commanded = float(action[7] + 1.0) * 0.25 * robot.MAX_OPENING  # m, one finger
 
         model, data = self.model, self.data
         mocap_pos, mocap_quat = self._mocap_pos, self._mocap_quat
         hand_pos, hand_quat = self._hand_pos, self._hand_quat
         index = self._step_count * _CHUNKS
+        target, finger_step = self._gripper_target, self._finger_step
         for _ in range(_CHUNKS):
             index += 1
             mocap_pos[:] = hand_pos[index]
             mocap_quat[:] = hand_quat[index]
+            # the jaws move toward the commanded opening at the Hand's finger speed
+            target += min(max(commanded - target, -finger_step), finger_step)
+            ctrl[self._gripper] = target
             # No mj_rnePostConstraint (MujocoEnv's default): nothing here reads cacc or cfrc.
             mujoco.mj_step(model, data, nstep=PERSON_SUBSTEPS)
+        self._gripper_target = target
         self._step_count += 1
         self._contacts = contacts = self._contact_flags()
 

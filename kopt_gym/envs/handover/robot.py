@@ -14,10 +14,20 @@ package and edited with :class:`mujoco.MjSpec`; nothing is copied into this repo
 - visual geoms move to group 2 (the scene's groups 0-1 are what the depth scanner sees);
 - a ``tool`` site (the tool centre point) between the finger pads.
 
-Gains and torque limits are the asset's, which follow Franka's published limits: position servos
-kp = 870 N m/rad on joints 1-4 (torque limit 87 N m) and 120 N m/rad on joints 5-7 (12 N m), joint
-damping 100 / 10 N m s/rad; the gripper servo kp = 500 N/m, force limit 70 N (Franka's continuous
-grasp force).
+The arm's gains and torque limits are the asset's, which follow Franka's published limits:
+position servos kp = 870 N m/rad on joints 1-4 (torque limit 87 N m) and 120 N m/rad on joints 5-7
+(12 N m), joint damping 100 / 10 N m s/rad.
+
+The gripper is modelled as the Franka Hand's force-limited grasp: a stiff finger servo
+(``GRIPPER_KP``, 20000 N/m, critically damped) whose target the env moves at most ``FINGER_SPEED`` (0.05 m/s per
+finger, the Hand's 0.1 m/s between the jaws), so the jaws close at that speed and, once they meet
+the object, squeeze it with a force that rises within about 0.15 s to the env's ``grasp_force``
+(default ``GRASP_FORCE``, 70 N, the Hand's continuous grasp force). The asset's own servo
+(kp = 500 N/m on each finger, its 70 N limit never reached) squeezed a 46 mm object with about
+6 N per jaw once the fingers were coupled, and a 0.55 kg bottle slid out of the closed jaws
+when the person let go (the main failure of the handover benchmark's Table 1 until Dec 24).
+The one actuator drives finger 1 and finger 2 follows through the coupling, so each jaw
+presses with half the actuator's force: its force limit is twice the grasp force.
 """
 
 from __future__ import annotations
@@ -39,6 +49,11 @@ __all__ = [
     "TOOL_SITE",
     "GRIPPER_ACTUATOR",
     "MAX_OPENING",
+    "GRASP_FORCE",
+    "MAX_GRASP_FORCE",
+    "FINGER_SPEED",
+    "GRIPPER_KP",
+    "GRIPPER_KV",
     "HOME_QPOS",
     "MAX_JOINT_SPEED",
     "franka_assets_dir",
@@ -56,6 +71,13 @@ FINGER_BODIES = ("panda0_leftfinger", "panda0_rightfinger")
 TOOL_SITE = "tool"
 GRIPPER_ACTUATOR = "gripper"
 MAX_OPENING = 0.068  # m, full stroke (the paper's Schunk PG 70); each finger moves half of it
+GRASP_FORCE = 70.0  # N each jaw presses with (the Franka Hand's continuous grasp force)
+MAX_GRASP_FORCE = 140.0  # N, the Franka Hand's maximum grasp force
+FINGER_SPEED = 0.05  # m/s per finger (the Franka Hand's 0.1 m/s between the jaws)
+GRIPPER_KP = 20000.0  # N/m, finger servo gain: the full grasp force 7 mm past the contact
+# N s/m, its velocity gain: with the joints' own 2 x 100 N s/m, critical for the two fingers'
+# 2 x 5 kg armature (2 sqrt(kp m) = 894), so the jaws follow the moving target without overshoot
+GRIPPER_KV = 700.0
 # Tool centre point: the middle of the finger pads, on link7's z axis (m). The fingers' bodies
 # sit at 0.1654 m; their pad capsules span 0.035-0.0875 m of the finger frame.
 _TOOL_Z = 0.1654 + 0.06
@@ -107,6 +129,10 @@ def panda_spec() -> mujoco.MjSpec:
     gripper = spec.actuator("r_gripper_finger_joint")
     gripper.name = GRIPPER_ACTUATOR
     gripper.ctrlrange = [0.0, half]
+    gripper.gainprm[0] = GRIPPER_KP
+    gripper.biasprm[1] = -GRIPPER_KP
+    gripper.biasprm[2] = -GRIPPER_KV
+    gripper.forcerange = [-2.0 * GRASP_FORCE, 2.0 * GRASP_FORCE]  # each jaw presses with half
     spec.add_equality(
         type=mujoco.mjtEq.mjEQ_JOINT,
         name="finger_coupling",
