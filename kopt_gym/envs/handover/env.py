@@ -247,9 +247,10 @@ class HandoverEnv(MujocoEnv, utils.EzPickle):
 
         utils.EzPickle.__init__(
             self, object, motion, speed, angular_speed, motion_params, tracker_hz,
-            tracker_latency, tracker_noise, tracker_noise_scale, control, grasp_force, episode_seconds,
-            hold_seconds, scan_on_reset, depth_camera, reward_type, distance_threshold,
-            joint_noise, render_mode, width, height, camera_name, default_camera_config,
+            tracker_latency, tracker_noise, tracker_noise_scale, control, grasp_force,
+            episode_seconds, hold_seconds, scan_on_reset, depth_camera, reward_type,
+            distance_threshold, joint_noise, render_mode, width, height, camera_name,
+            default_camera_config,
         )  # fmt: skip
         self.object_name = object
         self.motion = motion

@@ -18,16 +18,16 @@ The arm's gains and torque limits are the asset's, which follow Franka's publish
 position servos kp = 870 N m/rad on joints 1-4 (torque limit 87 N m) and 120 N m/rad on joints 5-7
 (12 N m), joint damping 100 / 10 N m s/rad.
 
-The gripper is modelled as the Franka Hand's force-limited grasp: a stiff finger servo
-(``GRIPPER_KP``, 20000 N/m, critically damped) whose target the env moves at most ``FINGER_SPEED`` (0.05 m/s per
-finger, the Hand's 0.1 m/s between the jaws), so the jaws close at that speed and, once they meet
-the object, squeeze it with a force that rises within about 0.15 s to the env's ``grasp_force``
-(default ``GRASP_FORCE``, 70 N, the Hand's continuous grasp force). The asset's own servo
-(kp = 500 N/m on each finger, its 70 N limit never reached) squeezed a 46 mm object with about
-6 N per jaw once the fingers were coupled, and a 0.55 kg bottle slid out of the closed jaws
-when the person let go (the main failure of the handover benchmark's Table 1 until Dec 24).
-The one actuator drives finger 1 and finger 2 follows through the coupling, so each jaw
-presses with half the actuator's force: its force limit is twice the grasp force.
+The gripper is modelled as the Franka Hand's force-limited grasp: a stiff, critically damped
+finger servo (``GRIPPER_KP``, 20000 N/m) whose target the env moves at most ``FINGER_SPEED``
+(0.05 m/s per finger, the Hand's 0.1 m/s between the jaws), so the jaws close at that speed
+and, once they meet the object, squeeze it with a force that rises within about 0.15 s to the
+env's ``grasp_force`` (default ``GRASP_FORCE``, 70 N, the Hand's continuous grasp force). The
+asset's own servo (kp = 500 N/m on each finger, its 70 N limit never reached) squeezed a 46 mm
+object with about 6 N per jaw once the fingers were coupled, and a 0.55 kg bottle slid out of
+the closed jaws when the person let go (the main failure of the handover benchmark's Table 1
+until Dec 24). The one actuator drives finger 1 and finger 2 follows through the coupling, so
+each jaw presses with half the actuator's force: its force limit is twice the grasp force.
 """
 
 from __future__ import annotations
