@@ -20,14 +20,15 @@ position servos kp = 870 N m/rad on joints 1-4 (torque limit 87 N m) and 120 N m
 
 The gripper is modelled as the Franka Hand's force-limited grasp: a stiff, critically damped
 finger servo (``GRIPPER_KP``, 20000 N/m) whose target the env moves at most ``FINGER_SPEED``
-(0.05 m/s per finger, the Hand's 0.1 m/s between the jaws), so the jaws close at that speed
-and, once they meet the object, squeeze it with a force that rises within about 0.15 s to the
-env's ``grasp_force`` (default ``GRASP_FORCE``, 70 N, the Hand's continuous grasp force). The
-asset's own servo (kp = 500 N/m on each finger, its 70 N limit never reached) squeezed a 46 mm
-object with about 6 N per jaw once the fingers were coupled, and a 0.55 kg bottle slid out of
-the closed jaws when the person let go (the main failure of the handover benchmark's Table 1
-until Dec 24). The one actuator drives finger 1 and finger 2 follows through the coupling, so
-each jaw presses with half the actuator's force: its force limit is twice the grasp force.
+(0.05 m/s per finger: 0.1 m/s between the jaws, the gripper's top speed in frankx), so the
+jaws close at that speed and, once they meet the object, squeeze it with a force that rises
+within about 0.15 s to the env's ``grasp_force`` (default ``GRASP_FORCE``, 70 N, the Hand's
+continuous grasp force). The asset's own servo (kp = 500 N/m on each finger, its 70 N limit
+never reached) squeezed a 46 mm object with about 6 N per jaw once the fingers were coupled,
+and a 0.55 kg bottle slid out of the closed jaws when the person let go (the main failure of
+the handover benchmark's Table 1 until Dec 24). The one actuator drives finger 1 and finger 2
+follows through the coupling, so each jaw presses with half the actuator's force: its force
+limit is twice the grasp force.
 """
 
 from __future__ import annotations
@@ -73,7 +74,7 @@ GRIPPER_ACTUATOR = "gripper"
 MAX_OPENING = 0.068  # m, full stroke (the paper's Schunk PG 70); each finger moves half of it
 GRASP_FORCE = 70.0  # N each jaw presses with (the Franka Hand's continuous grasp force)
 MAX_GRASP_FORCE = 140.0  # N, the Franka Hand's maximum grasp force
-FINGER_SPEED = 0.05  # m/s per finger (the Franka Hand's 0.1 m/s between the jaws)
+FINGER_SPEED = 0.05  # m/s per finger (0.1 m/s between the jaws, the Hand's top speed)
 GRIPPER_KP = 20000.0  # N/m, finger servo gain: the full grasp force 7 mm past the contact
 # N s/m, its velocity gain: with the joints' own 2 x 100 N s/m, critical for the two fingers'
 # 2 x 5 kg armature (2 sqrt(kp m) = 894), so the jaws follow the moving target without overshoot
