@@ -57,6 +57,8 @@ class TopGrasp:
         return np.array([[0.0, 0.0, 1.0, 0.0, *centre], [0.0, 1.0, 0.0, 0.0, *centre]])
 
 
+# m from the pre-grasp within which the tracked target is the pre-grasp itself (staging off)
+STAGING_START = 0.05
 TOP_GRASPS: dict[str, TopGrasp] = {name: TopGrasp() for name in HANDOVER_OBJECTS}
 TOP_GRASPS["blue_jug"] = TopGrasp(x=-0.007)  # the body's axis, away from the handle
 TOP_GRASPS["lego_toy"] = TopGrasp(x=-0.024)  # the upper brick
@@ -84,6 +86,10 @@ class ScriptedHandoverPolicy:
         ik_iterations: differential-IK iterations per control step.
         lead: s the targets are extrapolated ahead along the object's velocity (finite
             differences of the true pose), to make up for the position servos' lag.
+        staging_distance: m further back along the approach axis the tracked target sits
+            while the tool is far from the pre-grasp (the excess of that distance over 5 cm,
+            capped here), so the arm comes in from behind the pre-grasp instead of sweeping a
+            finger through the object on its way there; 0: straight to the pre-grasp.
     """
 
     def __init__(
@@ -96,6 +102,7 @@ class ScriptedHandoverPolicy:
         abort_distance: float = 0.05,
         ik_iterations: int = 2,
         lead: float = 0.1,
+        staging_distance: float = 0.1,
     ) -> None:
         mink = require("mink", needed_by="ScriptedHandoverPolicy", extra="baselines")
         base = env.unwrapped
@@ -125,6 +132,9 @@ class ScriptedHandoverPolicy:
         if not (math.isfinite(lead) and 0 <= lead <= 1):
             raise InvalidArgumentError("lead must be in [0, 1] s")
         self.lead = float(lead)
+        if not (math.isfinite(staging_distance) and staging_distance >= 0):
+            raise InvalidArgumentError("staging_distance must be a finite number >= 0 m")
+        self.staging_distance = float(staging_distance)
         self.dt = base.dt
         self.max_step = robot.MAX_JOINT_SPEED * base.dt
         self.joint_low, self.joint_high = base.joint_limits.T
@@ -207,10 +217,13 @@ class ScriptedHandoverPolicy:
             error = geometry.position_error(tool, target)
             angle = geometry.rotation_error(tool, target)
             if self.phase == "track":
+                far = min(self.staging_distance, max(0.0, error - STAGING_START))
+                goal = self._backed_off(grasp, offset + far) if far > 0 else target
                 within = error < self.tolerance[0] and angle < self.tolerance[1]
                 self.settled = self.settled + self.dt if within else 0.0
                 if self.settled >= self.settle_time:
                     self._enter("approach")
+                target = goal
             elif error > self.abort_distance:
                 self._enter("track")
             elif self.phase_time >= self.approach_time and (

@@ -13,7 +13,11 @@ from kopt_gym.errors import InvalidArgumentError
 
 pytest.importorskip("mink")
 
-from baselines.handover_benchmark import run_cell, summarize_cell  # noqa: E402
+from baselines.handover_benchmark import (  # noqa: E402
+    MOTION_SETTINGS,
+    run_cell,
+    summarize_cell,
+)
 from baselines.scripted_handover import ScriptedHandoverPolicy, top_grasp_poses  # noqa: E402
 
 
@@ -79,6 +83,32 @@ def test_the_closed_jaws_squeeze_with_the_grasp_force(grasp_force):
     # each jaw presses with the grasp force while the arm holds the object (the last second)
     held = np.array(forces[-30:])
     np.testing.assert_allclose(np.median(held, axis=0), grasp_force, rtol=0.15)
+
+
+@pytest.mark.slow
+def test_staging_the_swing_to_the_pregrasp_saves_a_handover_a_finger_would_spoil():
+    # episode 9 of the blue jug: the straight swing to the pre-grasp sweeps a finger into the
+    # jug at 0.9 s, the stiff finger drags it, and the arm ends up touching the person's hand
+    env = gym.make("kopt_gym/Handover-v0", object="blue_jug", motion="random",
+                   **MOTION_SETTINGS["random"])  # fmt: skip
+    outcomes, touching = {}, {}
+    for staging in (0.0, 0.1):
+        policy = ScriptedHandoverPolicy(env, staging_distance=staging)
+        obs, info = env.reset(seed=9)
+        policy.reset(obs, info)
+        touching[staging] = 0  # steps of the first 3 s with a finger on the object
+        while True:
+            obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+            contacts = info["contacts"]
+            touched = contacts["left_finger_object"] or contacts["right_finger_object"]
+            touching[staging] += int(touched and info["time"] <= 3.0)
+            if terminated or truncated:
+                break
+        outcomes[staging] = info["outcome"]
+    assert outcomes[0.0] != "success" and outcomes[0.1] == "success", outcomes
+    assert touching[0.1] < touching[0.0]
+    with pytest.raises(InvalidArgumentError, match="staging_distance"):
+        ScriptedHandoverPolicy(env, staging_distance=-0.1)
 
 
 @pytest.mark.slow
