@@ -42,6 +42,8 @@ __all__ = ["TopGrasp", "TOP_GRASPS", "top_grasp_poses", "ScriptedHandoverPolicy"
 
 GRASP_DEPTH = 0.035  # m, tool centre below the object's top (pads reach 35 mm further down)
 LIFT = 0.05  # m, lift after the release
+# m from the pre-grasp within which the tracked target is the pre-grasp itself (staging off)
+STAGING_START = 0.05
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,8 +59,6 @@ class TopGrasp:
         return np.array([[0.0, 0.0, 1.0, 0.0, *centre], [0.0, 1.0, 0.0, 0.0, *centre]])
 
 
-# m from the pre-grasp within which the tracked target is the pre-grasp itself (staging off)
-STAGING_START = 0.05
 TOP_GRASPS: dict[str, TopGrasp] = {name: TopGrasp() for name in HANDOVER_OBJECTS}
 TOP_GRASPS["blue_jug"] = TopGrasp(x=-0.007)  # the body's axis, away from the handle
 TOP_GRASPS["lego_toy"] = TopGrasp(x=-0.024)  # the upper brick
@@ -217,13 +217,13 @@ class ScriptedHandoverPolicy:
             error = geometry.position_error(tool, target)
             angle = geometry.rotation_error(tool, target)
             if self.phase == "track":
-                far = min(self.staging_distance, max(0.0, error - STAGING_START))
-                goal = self._backed_off(grasp, offset + far) if far > 0 else target
                 within = error < self.tolerance[0] and angle < self.tolerance[1]
                 self.settled = self.settled + self.dt if within else 0.0
                 if self.settled >= self.settle_time:
                     self._enter("approach")
-                target = goal
+                far = min(self.staging_distance, max(0.0, error - STAGING_START))
+                if far > 0:  # staged: further back along the approach axis while far away
+                    target = self._backed_off(grasp, offset + far)
             elif error > self.abort_distance:
                 self._enter("track")
             elif self.phase_time >= self.approach_time and (

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 
@@ -49,8 +50,6 @@ def test_scripted_policy_takes_a_slowly_moving_can(control):
 
 def _jaw_forces(env) -> np.ndarray:
     """(2,) N: the normal force each finger presses the object with."""
-    import mujoco
-
     model, data = env.model, env.data
     fingers = [model.body(f"robot/{name}").id for name in robot.FINGER_BODIES]
     obj = model.body("object").id
