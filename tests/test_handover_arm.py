@@ -5,11 +5,13 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from kopt_gym import geometry
 from kopt_gym.collision import SurfacePoints
 from kopt_gym.envs.handover import robot
 from kopt_gym.envs.handover.arm import ArmKinematics, make_arm_checker
+from kopt_gym.envs.handover.kernels import nearest_distances, point_tree
 from kopt_gym.envs.handover.scene import ROBOT_PREFIX, build_scene
 from kopt_gym.errors import InvalidArgumentError
 
@@ -156,9 +158,8 @@ def test_collision_query_follows_the_object_pose_and_uses_the_given_cloud(scene)
 
 
 def test_person_distance_agrees_with_a_float64_reference_inside_and_outside():
-    """The float32 per-coordinate SDF of the person's hand against the primitives' textbook
-    distances in float64 (segment distance minus radius; box SDF), on points from inside the
-    palm to 20 cm away."""
+    """The compiled SDF of the person's hand against the primitives' textbook distances
+    (segment distance minus radius; box SDF), on points from inside the palm to 20 cm away."""
     checker = make_arm_checker("can")
     grip = geometry.inverse(checker.hand_in_object)  # object frame -> grip frame
     rng = np.random.default_rng(4)
@@ -197,3 +198,79 @@ def test_collision_query_reuses_a_given_forward_pass(scene):
     other.body_pos[model.body(kinematics.bodies[2]).id] += [0.0, 0.0, 0.05]
     with pytest.raises(InvalidArgumentError, match="kinematics"):
         make_arm_checker("can", kinematics=ArmKinematics(other, ROBOT_PREFIX))
+
+
+@pytest.mark.parametrize("cloud", ["surface", "one point", "duplicates"])
+def test_compiled_nearest_point_search_is_exact(cloud):
+    """The kd-tree searched inside the compiled query gives scipy's ``cKDTree`` distances, for
+    queries on, near and far from the cloud."""
+    rng = np.random.default_rng(11)
+    if cloud == "surface":  # a cylinder's mantle, as a scanned object
+        angle, z = rng.uniform(0, 2 * np.pi, 1500), rng.uniform(0, 0.2, 1500)
+        points = np.column_stack([0.04 * np.cos(angle), 0.04 * np.sin(angle), z])
+    elif cloud == "one point":
+        points = np.array([[0.01, -0.02, 0.03]])
+    else:
+        points = np.repeat(rng.normal(0, 0.05, (40, 3)), 5, axis=0)
+    queries = np.concatenate(
+        [
+            points[:50] + rng.normal(0, 0.002, (min(50, len(points)), 3)),
+            rng.normal(0, 0.1, (500, 3)),
+            rng.normal(0, 2.0, (20, 3)),
+        ]
+    )
+    expected = cKDTree(points).query(queries)[0]
+    got = nearest_distances(queries, *point_tree(points))
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+
+
+def test_compiled_collision_query_matches_a_numpy_reference(scene):
+    """Every clearance of the compiled query against the same spheres and scene evaluated in
+    plain numpy (body frames from ``forward``, textbook box distance, ``cKDTree`` for the
+    object, every kept self pair), on configurations around a grasp of the can, so the table,
+    the person's hand, the object and the arm itself all come within reach."""
+    _, kinematics = scene
+    checker = make_arm_checker("can", kinematics=kinematics)
+    tool = kinematics.tool_pose(robot.HOME_QPOS, 0.068)
+    pose = np.array([1.0, 0, 0, 0, *(tool[4:] - [0, 0, 0.05])])
+    rng = np.random.default_rng(12)
+    low, high = kinematics.joint_limits.T
+    q = np.clip(robot.HOME_QPOS + rng.normal(0, 0.5, (400, 7)), low, high)
+    opening = rng.uniform(0, kinematics.max_opening, 400)
+    got = checker.check(q, pose, opening)
+
+    fk = kinematics.forward(q, opening)
+    spheres = checker.spheres
+    rot = fk.rotations[:, spheres.body]  # (B, S, 3, 3)
+    centres = np.einsum("bsij,sj->bsi", rot, spheres.centre) + fk.positions[:, spheres.body]
+    r = spheres.radius
+    half = checker.table_half
+    gap = np.abs(centres - checker.table_centre) - half
+    table = np.linalg.norm(np.maximum(gap, 0), axis=-1) + np.minimum(gap.max(axis=-1), 0)
+    table = np.minimum(table, centres[..., 2] - checker.floor_height) - r
+    in_object = geometry.transform_points(geometry.inverse(pose), centres.reshape(-1, 3))
+    person = checker.person_distance(in_object).reshape(centres.shape[:2]) - r
+    grip = geometry.transform_points(geometry.inverse(checker.hand_in_object), in_object)
+    near_person = np.linalg.norm(grip - checker._person_centre, axis=1).reshape(person.shape)
+    person[near_person >= checker._person_radius + r] = np.inf
+    obj = cKDTree(checker.object_points).query(in_object)[0].reshape(person.shape) - r
+    near_object = np.linalg.norm(in_object - checker.object_points.mean(axis=0), axis=1)
+    obj[near_object.reshape(obj.shape) >= checker._object_radius + r] = np.inf
+    pair_gap = np.linalg.norm(centres[:, checker._pair_a] - centres[:, checker._pair_b], axis=-1)
+    self_collision = (pair_gap - checker._pair_r).min(axis=1)
+
+    def per_body(values):
+        out = np.full((len(q), len(kinematics.bodies)), np.inf)
+        for body in np.unique(spheres.body):
+            out[:, body] = values[:, spheres.body == body].min(axis=1)
+        return out
+
+    for name, expected in (
+        ("table", per_body(table)),
+        ("person", per_body(person)),
+        ("object", per_body(obj)),
+        ("self_collision", self_collision),
+    ):
+        value = getattr(got, name)
+        assert np.isfinite(value).any() and value.min() < 0.01, name  # the term is exercised
+        np.testing.assert_allclose(value, expected, rtol=0, atol=1e-9, err_msg=name)

@@ -2,11 +2,11 @@
 the tool frame, joint limits and a batched collision query.
 
 :class:`ArmKinematics` reads the kinematic tree from an ``MjModel`` (body offsets, joint axes and
-anchors, ``qpos0``) and evaluates it for a batch of joint vectors with numpy: one pass down the
-chain, each step one GEMM over the batch plus a rotation about the joint axis, so thousands of
-configurations cost a few milliseconds (``mj_kinematics`` works on one ``MjData`` at a time; a
-Python loop over it is the reference ``scripts/bench_handover_arm.py`` compares against). It
-reproduces ``mj_kinematics`` to float precision (tested).
+anchors, ``qpos0``) and evaluates it for a batch of joint vectors: one pass down the chain per
+configuration, each step a constant 3x3 product plus a rotation about the joint axis, so
+thousands of configurations cost about a millisecond (``mj_kinematics`` works on one
+``MjData`` at a time; a Python loop over it is the reference ``scripts/bench_handover_arm.py``
+compares against). It reproduces ``mj_kinematics`` to float precision (tested).
 
 :class:`ArmCollisionChecker` approximates every moving link of the arm and gripper by spheres
 that cover its collision geometry (fitted once from the model: slabs along each geom's principal
@@ -18,11 +18,12 @@ configurations against
   placed by the object pose),
 - the object, given as a point cloud in its body frame (the scanned partial cloud the planner
   sees, or true surface points) at a given object pose: distance from each sphere to the nearest
-  point (a KD-tree, after a bounding-sphere broad phase),
+  point (exact: a kd-tree), after a bounding-sphere broad phase,
 - the arm itself (link pairs at least two joints apart, minus sphere pairs that always or never
   overlap).
 
-Clearances are signed distances in m (negative: penetration). Frames: world.
+Clearances are signed distances in m (negative: penetration). Frames: world. The recursion and
+the query's inner loop are compiled (:mod:`kopt_gym.envs.handover.kernels`, numba).
 """
 
 from __future__ import annotations
@@ -35,12 +36,18 @@ from typing import NamedTuple
 
 import mujoco
 import numpy as np
-from scipy.spatial import ConvexHull, cKDTree
+from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from kopt_gym import geometry, quaternion
 from kopt_gym.collision import SurfacePoints
-from kopt_gym.envs.handover import robot
+from kopt_gym.envs.handover import kernels, robot
+from kopt_gym.envs.handover.kernels import (
+    nearest_distances,
+    person_sdf,
+    point_tree,
+    sphere_clearances,
+)
 from kopt_gym.envs.handover.objects import check_object, object_surface
 from kopt_gym.envs.handover.scene import (
     ROBOT_PREFIX,
@@ -179,6 +186,15 @@ class ArmKinematics:
         self._anchor = [a.T @ p for a, p in zip(align, self._joint_anchor, strict=True)]
         self._tool_rot_j = align[6].T @ self._tool_rot
         self._tool_pos_j = align[6].T @ self._tool_pos
+        # the same constants as arrays, for kernels.joint_frames
+        self._recursion = (
+            np.asarray(self._qpos0, dtype=float),
+            np.asarray(self._parent, dtype=np.int64),
+            np.asarray([k == mujoco.mjtJoint.mjJNT_HINGE for k in self._joint_kind]),
+            np.ascontiguousarray(self._c, dtype=float),
+            np.ascontiguousarray(self._p, dtype=float),
+            np.ascontiguousarray(self._anchor, dtype=float),
+        )
 
     @property
     def n_joints(self) -> int:
@@ -199,49 +215,18 @@ class ArmKinematics:
 
     def joint_frames(
         self, q: np.ndarray, opening: float | np.ndarray = 0.0
-    ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    ) -> tuple[np.ndarray, np.ndarray]:
         """The recursion's raw output: per chain body its joint frame ``J_i = R_i A_i``
-        ``(B, 3, 3)`` and origin ``(B, 3)`` (world). :meth:`forward` turns them into body
-        frames; the collision checker uses them directly (its sphere centres are stored in the
-        joint frames)."""
+        ``(L, B, 3, 3)`` and origin ``(L, B, 3)`` (world, m). :meth:`forward` turns them into
+        body frames; the collision checker uses them directly (its sphere centres are stored in
+        the joint frames)."""
         joints, _ = self._joints(q, opening)
-        batch = len(joints)
-        frames: list[np.ndarray] = []  # each contiguous (B, 3, 3)
-        origins: list[np.ndarray] = []  # (B, 3)
-        for i in range(len(self.body_ids)):
-            parent = self._parent[i]
-            if parent < 0:
-                rot = np.repeat(self._c[i][None], batch, axis=0)
-                pos = np.repeat(self._p[i][None], batch, axis=0)
-            else:
-                flat = frames[parent].reshape(-1, 3)  # (B, 3, 3) @ (3, 3) as one GEMM
-                rot = (flat @ self._c[i]).reshape(batch, 3, 3)
-                pos = origins[parent] + (flat @ self._p[i]).reshape(batch, 3)
-            value = joints[:, i] - self._qpos0[i]
-            if self._joint_kind[i] == mujoco.mjtJoint.mjJNT_HINGE:
-                anchor = self._anchor[i]
-                if anchor.any():
-                    pos += (rot.reshape(-1, 3) @ anchor).reshape(batch, 3)
-                c, s = np.cos(value)[:, None], np.sin(value)[:, None]
-                x, y = rot[:, :, 0].copy(), rot[:, :, 1].copy()
-                rot[:, :, 0] = c * x + s * y  # J Rz(q): columns x and y turn, z stays
-                rot[:, :, 1] = c * y - s * x
-                if anchor.any():
-                    pos -= (rot.reshape(-1, 3) @ anchor).reshape(batch, 3)
-            else:
-                pos += rot[:, :, 2] * value[:, None]
-            frames.append(rot)
-            origins.append(pos)
-        return frames, origins
+        return kernels.joint_frames(joints, *self._recursion)
 
-    def tool_from_frames(self, frames: list[np.ndarray], origins: list[np.ndarray]) -> np.ndarray:
+    def tool_from_frames(self, frames: np.ndarray, origins: np.ndarray) -> np.ndarray:
         """Tool-frame poses ``(B, 7)`` (world) from :meth:`joint_frames`' output, so a caller
         that also needs the collision spheres runs the recursion once."""
-        batch = len(origins[6])
-        link7 = frames[6].reshape(-1, 3)
-        tool_rot = (link7 @ self._tool_rot_j).reshape(batch, 3, 3)
-        tool_pos = origins[6] + (link7 @ self._tool_pos_j).reshape(batch, 3)
-        return np.concatenate([quaternion.from_matrix(tool_rot), tool_pos], axis=1)
+        return kernels.tool_poses(frames[6], origins[6], self._tool_rot_j, self._tool_pos_j)
 
     def forward(self, q: np.ndarray, opening: float | np.ndarray = 0.0) -> FKResult:
         """Forward kinematics of ``q`` ``(B, 7)`` (rad) with gripper opening ``opening`` (m,
@@ -464,14 +449,15 @@ class ArmCollisionChecker:
         self._boxes = [g for g in self.person if g.kind == "box"]
         if len(self._capsules) + len(self._boxes) != len(self.person):
             raise InvalidArgumentError("person geoms must be boxes or capsules")
-        # float32 (start, direction / |direction|^2, direction, radius) per capsule, for the
-        # per-coordinate arithmetic of _person_sdf
-        self._capsules32 = []
-        for g in self._capsules:
-            a, b = np.asarray(g.a, dtype=float), np.asarray(g.b, dtype=float)
-            ab = b - a
-            self._capsules32.append((a.astype(np.float32), (ab / (ab @ ab)).astype(np.float32),
-                                     ab.astype(np.float32), np.float32(g.size[0])))  # fmt: skip
+        # (start, segment, radius) per capsule and (centre, half sizes) per box, grip frame
+        caps, boxes = self._capsules, self._boxes
+        self._person_arrays = (
+            np.array([g.a for g in caps], dtype=float).reshape(-1, 3),
+            np.array([np.subtract(g.b, g.a) for g in caps], dtype=float).reshape(-1, 3),
+            np.array([g.size[0] for g in caps], dtype=float),
+            np.array([g.a for g in boxes], dtype=float).reshape(-1, 3),
+            np.array([g.size for g in boxes], dtype=float).reshape(-1, 3),
+        )
         # bounding sphere of the person's hand (grip frame), for the broad phase
         corners = [np.asarray(g.a) + np.asarray(g.size) * sign for g in self._boxes
                    for sign in ((1, 1, 1), (-1, -1, -1))]  # fmt: skip
@@ -483,21 +469,17 @@ class ArmCollisionChecker:
                for g in self._capsules for e in (g.a, g.b)]
         )  # fmt: skip
         self.set_object_points(object_points)
+        self._placed = None  # (object pose bytes, _placement's arrays) of the last shared pose
         body = self.spheres.body
-        # chain bodies -> contiguous sphere ranges, for per-link minima with reduceat
-        self._link_start = np.searchsorted(body, np.arange(len(kinematics.bodies)))
-        self._link_has = np.isin(np.arange(len(kinematics.bodies)), body)
-        # sphere centres in their body's joint frame (A_i^T c), (3, n_i) per body
+        # sphere centres in their body's joint frame (A_i^T c): (3, n_i) per body for
+        # sphere_centres, (S, 3) in sphere order for the compiled query
         self._centres_by_link = [
             kinematics._align[i].T @ self.spheres.centre[body == i].T
             for i in range(len(kinematics.bodies))
         ]
+        self._local_centres = np.concatenate([c.T for c in self._centres_by_link])
         self._pair_a, self._pair_b = self._self_pairs(self_collision_samples)
         self._pair_r = self.spheres.radius[self._pair_a] + self.spheres.radius[self._pair_b]
-        self._pair_r32 = self._pair_r.astype(np.float32)
-        self._radius32 = self.spheres.radius.astype(np.float32)
-        self._table_centre32 = self.table_centre.astype(np.float32)[:, None, None]
-        self._table_half32 = self.table_half.astype(np.float32)
 
     def _self_pairs(self, samples: int) -> tuple[np.ndarray, np.ndarray]:
         body = self.spheres.body
@@ -528,7 +510,7 @@ class ArmCollisionChecker:
                 f"object points must have shape (K, 3), K >= 1, got {points.shape}"
             )
         self.object_points = points
-        self._tree = cKDTree(points)
+        self._tree = point_tree(points)
         self._object_centre = points.mean(axis=0)
         self._object_radius = float(np.max(np.linalg.norm(points - self._object_centre, axis=1)))
 
@@ -567,65 +549,42 @@ class ArmCollisionChecker:
         after the person has let go). ``self_collision=False`` skips the arm-arm pairs (about a
         third of the cost; ``self_collision`` is then inf). ``frames``: the output of
         ``kinematics.joint_frames(q, opening)``, to reuse a forward pass already made."""
-        centres = self.sphere_centres(q, opening, frames)  # (3, S, B) float32
-        n_spheres, batch = centres.shape[1:]
-        radius = self._radius32[:, None]  # (S, 1)
+        if frames is None:
+            frames = self.kinematics.joint_frames(q, opening)
+        rotations, origins = frames
+        batch = len(origins[0])
         poses = np.asarray(object_pose, dtype=float)
         if poses.shape not in ((7,), (batch, 7)) or not np.isfinite(poses).all():
             raise InvalidArgumentError(
                 f"object_pose must be finite with shape (7,) or ({batch}, 7), got {poses.shape}"
             )
+        hand_rot, hand_pos, object_rot, object_pos = self._placement(poses)
+        table, person_d, object_d, self_d = sphere_clearances(
+            rotations, origins, self._local_centres, self.spheres.body,
+            self.spheres.radius, self.table_centre, self.table_half, self.floor_height,
+            hand_rot, hand_pos, bool(person), self._person_centre, self._person_radius,
+            *self._person_arrays, object_rot, object_pos, self._object_centre,
+            self._object_radius, *self._tree, self._pair_a, self._pair_b, self._pair_r,
+            bool(self_collision),
+        )  # fmt: skip
+        return ArmClearance(table=table, person=person_d, object=object_d, self_collision=self_d)
 
-        table = _box_sdf(centres - self._table_centre32, self._table_half32)
-        table = np.minimum(table, centres[2] - np.float32(self.floor_height)) - radius  # (S, B)
-        person_d = np.full((n_spheres, batch), np.inf, dtype=np.float32)
-        if person:
-            hand = geometry.compose(poses, self.hand_in_object)  # grip frame in the world
-            local = _to_frame(hand, centres)  # (3, S, B) in the grip frame
-            near = _near(local, self._person_centre, self._person_radius + radius)
-            if near.any():
-                d = self._person_sdf(local[:, near])
-                person_d[near] = d - np.broadcast_to(radius, near.shape)[near]
-        object_d = np.full((n_spheres, batch), np.inf, dtype=np.float32)
-        local = _to_frame(poses, centres)
-        near = _near(local, self._object_centre, self._object_radius + radius)
-        if near.any():
-            dist, _ = self._tree.query(local[:, near].T)
-            object_d[near] = dist - np.broadcast_to(radius, near.shape)[near]
-        if self_collision and len(self._pair_a):
-            a, b = self._pair_a, self._pair_b
-            gap_sq = (centres[0, a] - centres[0, b]) ** 2
-            gap_sq += (centres[1, a] - centres[1, b]) ** 2
-            gap_sq += (centres[2, a] - centres[2, b]) ** 2  # (P, B)
-            self_d = (np.sqrt(gap_sq) - self._pair_r32[:, None]).min(axis=0)
-        else:
-            self_d = np.full(batch, np.inf, dtype=np.float32)
-        return ArmClearance(
-            table=self._per_link(table),
-            person=self._per_link(person_d),
-            object=self._per_link(object_d),
-            self_collision=self_d.astype(np.float64),
-        )
-
-    def _person_sdf(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance ``(N,)`` float32 of points ``(3, N)`` (the person's grip frame) to
-        the person's hand and forearm. Per coordinate in float32 (the checker's dtype): a
-        third less time than ``(3, N)`` float64 products and norms, and this runs on several
-        thousand sphere centres per IK generation."""
-        px, py, pz = np.asarray(points, dtype=np.float32)
-        d = np.full(px.shape, np.inf, dtype=np.float32)
-        for a, scaled, ab, radius in self._capsules32:
-            rx, ry, rz = px - a[0], py - a[1], pz - a[2]
-            t = scaled[0] * rx + scaled[1] * ry + scaled[2] * rz  # along the segment, 0..1
-            np.clip(t, 0.0, 1.0, out=t)
-            rx -= ab[0] * t
-            ry -= ab[1] * t
-            rz -= ab[2] * t
-            np.minimum(d, np.sqrt(rx * rx + ry * ry + rz * rz) - radius, out=d)
-        for g in self._boxes:
-            local = np.stack([px, py, pz]) - np.asarray(g.a, dtype=np.float32)[:, None]
-            np.minimum(d, _box_sdf(local, np.asarray(g.size)), out=d)
-        return d
+    def _placement(self, poses: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Rotation matrices ``(H, 3, 3)`` and positions ``(H, 3)`` of the person's grip frame
+        and of the object for object poses ``(7,)`` (H = 1) or ``(B, 7)``; the last shared pose's
+        are kept (an IK calls :meth:`check` several times per cycle at one object pose)."""
+        key = poses.tobytes() if poses.ndim == 1 else None
+        if key is not None and self._placed is not None and self._placed[0] == key:
+            return self._placed[1]
+        poses = poses.reshape(-1, 7)
+        hand = geometry.compose(poses, self.hand_in_object)  # grip frame in the world
+        placed = (
+            np.ascontiguousarray(geometry.rotation_matrices(hand[:, :4])), hand[:, 4:].copy(),
+            np.ascontiguousarray(geometry.rotation_matrices(poses[:, :4])), poses[:, 4:].copy(),
+        )  # fmt: skip
+        if key is not None:
+            self._placed = (key, placed)
+        return placed
 
     def person_distance(self, points: np.ndarray) -> np.ndarray:
         """Signed distance ``(N,)`` (m) of points ``(N, 3)`` given in the *object* frame to the
@@ -635,38 +594,14 @@ class ArmCollisionChecker:
             raise InvalidArgumentError(f"points must be (N, 3), got {points.shape}")
         grip = geometry.inverse(self.hand_in_object)  # object frame -> person's grip frame
         rot = geometry.rotation_matrices(grip[:4])[0]
-        return self._person_sdf((points @ rot.T + grip[4:]).T).astype(np.float64)
+        return person_sdf(np.ascontiguousarray(points @ rot.T + grip[4:]), *self._person_arrays)
 
     def object_distance(self, points: np.ndarray) -> np.ndarray:
         """Distance ``(N,)`` (m) of points ``(N, 3)`` (object frame) to the nearest object point."""
-        return self._tree.query(np.asarray(points, dtype=float))[0]
-
-    def _per_link(self, values: np.ndarray) -> np.ndarray:
-        """``(S, B)`` per sphere -> ``(B, L)`` float64 minimum per chain body (inf: none)."""
-        start = np.minimum(self._link_start, values.shape[0] - 1)
-        out = np.minimum.reduceat(values, start, axis=0).T.astype(np.float64)
-        out[:, ~self._link_has] = np.inf
-        return out
-
-
-def _near(points: np.ndarray, centre: np.ndarray, reach: np.ndarray) -> np.ndarray:
-    """``(S, B)`` points ``(3, S, B)`` within ``reach`` ``(S, 1)`` of ``centre`` (3,)."""
-    sq = (points[0] - centre[0]) ** 2
-    sq += (points[1] - centre[1]) ** 2
-    sq += (points[2] - centre[2]) ** 2
-    return sq < reach**2
-
-
-def _to_frame(poses: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """World points ``(3, S, B)`` into the frame of ``poses`` ``(7,)`` or ``(B, 7)``."""
-    dtype = points.dtype
-    origin = poses[4:, None, None] if poses.ndim == 1 else poses[:, 4:].T[:, None, :]
-    shifted = points - origin.astype(dtype)
-    if poses.ndim == 1:
-        rot = geometry.rotation_matrices(poses[:4])[0].astype(dtype)
-        return np.tensordot(rot.T, shifted, axes=1)  # R^T (p - t)
-    rot = geometry.rotation_matrices(poses[:, :4]).astype(dtype)  # (B, 3, 3)
-    return np.einsum("bji,jsb->isb", rot, shifted)
+        points = np.asarray(points, dtype=float)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise InvalidArgumentError(f"points must be (N, 3), got {points.shape}")
+        return nearest_distances(np.ascontiguousarray(points), *self._tree)
 
 
 @functools.cache
@@ -715,9 +650,8 @@ def make_arm_checker(
         probe = np.random.default_rng(0).uniform(*template.kinematics.joint_limits.T, (3, 7))
         ours, theirs = kinematics.joint_frames(probe), template.kinematics.joint_frames(probe)
         same = kinematics.bodies == template.kinematics.bodies and all(
-            np.allclose(a, b, atol=1e-9) for a, b in zip(ours[0] + ours[1], theirs[0] + theirs[1],
-                                                          strict=True)
-        )  # fmt: skip
+            np.allclose(a, b, atol=1e-9) for a, b in zip(ours, theirs, strict=True)
+        )
         if not same:
             raise InvalidArgumentError("kinematics must describe the handover scene's arm")
         checker.kinematics = kinematics
