@@ -1,8 +1,8 @@
 """Configurations per second of Handover-v0's planner interfaces (``kopt_gym.envs.handover.arm``).
 
-Batched numpy forward kinematics (``ArmKinematics.forward``) and the batched collision query
-(``ArmCollisionChecker.check`` against table, person's hand and the scanned object cloud) at
-several batch sizes, against the reference measured in the same run: a Python loop of
+Batched forward kinematics (``ArmKinematics.forward``, compiled loops) and the batched collision
+query (``ArmCollisionChecker.check`` against table, person's hand and the scanned object cloud)
+at several batch sizes, against the reference measured in the same run: a Python loop of
 ``mujoco.mj_kinematics`` on one ``MjData`` reading the tool site (what a planner without the
 batch would do). The grasp planner of the next issue needs thousands of configurations per
 planning cycle at >= 30 Hz. Prints a markdown table; ``--json`` writes it.
