@@ -319,6 +319,33 @@ def test_a_one_sided_scan_falls_back_to_the_learned_ranking(scene):
     assert generator.antipodal_fallback and len(hyp) >= 1
 
 
+def test_non_antipodal_grips_follow_the_few_antipodal_ones_a_partial_scan_shows():
+    """A lego toy held at this angle shows one antipodal grip in its scan: the generator ranks
+    it first and the non-antipodal ones after it (each group by score) instead of dropping
+    them, so the planner follows its 20 trajectories (it had 1 and timed out: seed 24's Table
+    1, episode 24002), and selects a non-antipodal one only where no antipodal one is usable."""
+    from baselines.grasp_planner.policy import GraspPlannerPolicy
+
+    env = gym.make("kopt_gym/Handover-v0", object="lego_toy", motion="random", speed=0.1,
+                   angular_speed=0.5)  # fmt: skip
+    obs, info = env.reset(seed=24002)
+    generator = default_generator()
+    hyp = generator.generate(scan_features(info["object_scan"]), None)
+    flags = hyp.antipodal_mask()
+    assert not generator.antipodal_fallback and 1 <= flags.sum() < 20 <= len(hyp)
+    assert np.all(np.diff(flags.astype(int)) <= 0)  # antipodal first
+    for group in (flags, ~flags):
+        assert np.all(np.diff(hyp.scores[group]) <= 0)  # each by the learned ranking
+    policy = GraspPlannerPolicy(env)
+    policy.reset(obs, info)
+    assert len(policy.hypotheses) == 20
+    np.testing.assert_array_equal(policy._antipodal, policy.hypotheses.antipodal_mask())
+    policy.act(obs)
+    errors, chosen = policy.last_errors, policy._antipodal
+    assert np.all(errors[~chosen] >= 0.5 * policy.unreachable_penalty)
+    env.close()
+
+
 def test_demonstrations_only_on_training_objects():
     assert {d.kind for d in scripted_demonstrations("train_can")} == {"pinch", "power"}
     with pytest.raises(InvalidArgumentError, match="training objects"):
@@ -422,9 +449,11 @@ def test_a_grip_that_closes_off_its_expected_width_or_never_settles_is_rejected(
         action = _closed_at(policy, obs, info, expected + off)
         assert policy.phase == "retreat" and action[7] == 1.0 and action[8] == -1.0
         assert policy.rejected[0] and policy.summary()["grip_rejections"] == 1
-    # a one-sided scan: a wider object than the visible slab is no reason to reject
+    # a grip whose far jaw face the scan never saw (a non-antipodal one): a wider object than
+    # the visible slab is no reason to reject
     _reset_following_first(policy, obs, info)
-    policy.antipodal_fallback = True
+    assert policy._antipodal[0]
+    policy._antipodal[0] = False
     _closed_at(policy, obs, info, expected + 0.02)
     assert policy.phase == "hold"
     # an opening that never settles (one finger pushing the object around): no release

@@ -351,8 +351,8 @@ class GraspGenerator:
         waypoints: ``m``, waypoints per trajectory (>= 2: approach ... grip).
         approach_distance: m between the approach and the grip waypoints.
         min_separation: ``(m, rad)`` two kept grips must differ by at least one of these.
-        antipodal: keep only antipodal grips (see :func:`_fit_jaws`; the paper's generator
-            has no such test: False reproduces it).
+        antipodal: rank antipodal grips before the others (see :func:`_fit_jaws`; the
+            paper's generator has no such test: False reproduces it).
         seed: seed of the candidates.
     """
 
@@ -389,8 +389,9 @@ class GraspGenerator:
         antipodal: bool | None = None,
     ) -> GraspHypotheses:
         """Ranked trajectories on the cloud (object frame); ``n`` keeps the first n;
-        ``antipodal`` overrides the generator's setting for this call (if no antipodal grip
-        fits, the others are ranked and :attr:`antipodal_fallback` is set)."""
+        ``antipodal`` overrides the generator's setting for this call: antipodal grips are
+        ranked before the others (if none fits, the others alone and :attr:`antipodal_fallback`
+        is set); each trajectory's :attr:`GraspHypotheses.antipodal` says which it is."""
         antipodal = self.antipodal if antipodal is None else bool(antipodal)
         rng = np.random.default_rng(self.seed)
         c = self.candidates
@@ -429,15 +430,20 @@ class GraspGenerator:
                     shifted[idx], width[idx], kinds[part][idx], cloud, self.pads
                 )
                 scores[lo + idx] = ll
-        # antipodal grips only, unless the scan shows none (a side never seen, e.g. a box's
-        # far face): then the learned ranking alone, as the paper, and ``antipodal_fallback``
+        # antipodal grips first, each group by the learned ranking. The others follow: a
+        # partial scan may show only one or two antipodal grips (on a lego toy or a dishwash
+        # held at some angles, 1-8 of 3000 candidates) and a planner needs alternatives. If the
+        # scan shows none (a side never seen, e.g. a box's far face), the learned ranking alone,
+        # as the paper, and ``antipodal_fallback``
         self.antipodal_fallback = False
         if antipodal:
             if np.any(np.isfinite(scores) & antipodal_ok):
-                scores = np.where(antipodal_ok, scores, -np.inf)
+                order = np.lexsort((-scores, ~antipodal_ok))  # antipodal first, then by score
             else:
                 self.antipodal_fallback = True
-        order = np.argsort(-scores)
+                order = np.argsort(-scores)
+        else:
+            order = np.argsort(-scores)
         order = order[np.isfinite(scores[order])]
         keep: list[int] = []
         # greedy thinning, best first: a grip is dropped if a kept one is within min_separation
@@ -475,6 +481,7 @@ class GraspGenerator:
             openings=openings,
             scores=scores[keep_arr],
             kinds=tuple(GRASP_KINDS[k] for k in kinds[keep_arr]),
+            antipodal=antipodal_ok[keep_arr],
         )
 
 

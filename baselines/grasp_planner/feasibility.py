@@ -116,10 +116,7 @@ def executable_hypotheses(
     moved = feasible & (shift > 0)
     local[moved, -1] = backed_off(local[moved, -1], shift[moved])
     order = np.concatenate([np.flatnonzero(feasible), np.flatnonzero(~feasible)])[:n]
-    kept = dataclasses.replace(
-        hypotheses, local=local[order], openings=openings[order],
-        scores=hypotheses.scores[order], kinds=tuple(hypotheses.kinds[i] for i in order),
-    )  # fmt: skip
+    kept = dataclasses.replace(hypotheses, local=local).take(order)
     report = FeasibilityReport(
         candidates=len(local), feasible=int(feasible.sum()), backed_off=int(moved.sum()),
         mean_backoff=float(shift[moved].mean()) if moved.any() else 0.0,

@@ -40,6 +40,8 @@ class GraspHypotheses:
         openings: ``(N, m)`` gripper openings (m) at the waypoints.
         scores: ``(N,)`` log-likelihood under the contact model (higher first).
         kinds: ``(N,)`` the grasp type each was generated from (``"pinch"`` / ``"power"``).
+        antipodal: ``(N,)`` bool, the jaws' faces are both on the scanned cloud and opposed
+            (:func:`.contact_model._fit_jaws`); None: unknown, treated as antipodal.
         reference_pose: ``(7,)`` object pose ``v^{C^I}`` (world) the trajectories were planned
             at (the pose of the scan); :meth:`world` applies eqs. (4)-(6) from it.
     """
@@ -51,6 +53,7 @@ class GraspHypotheses:
     reference_pose: np.ndarray = dataclasses.field(
         default_factory=lambda: geometry.IDENTITY_POSE.copy()
     )
+    antipodal: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         local = np.asarray(self.local, dtype=float)
@@ -60,6 +63,8 @@ class GraspHypotheses:
             raise InvalidArgumentError("openings must be (N, m) and scores (N,)")
         if len(self.kinds) != len(local):
             raise InvalidArgumentError("kinds must have one entry per trajectory")
+        if self.antipodal is not None and np.shape(self.antipodal) != (len(local),):
+            raise InvalidArgumentError("antipodal must have one entry per trajectory")
 
     def __len__(self) -> int:
         return len(self.local)
@@ -68,14 +73,26 @@ class GraspHypotheses:
     def waypoints(self) -> int:
         return self.local.shape[1]
 
+    def antipodal_mask(self) -> np.ndarray:
+        """``(N,)`` bool: :attr:`antipodal`, all True where unknown."""
+        if self.antipodal is None:
+            return np.ones(len(self), dtype=bool)
+        return np.asarray(self.antipodal, dtype=bool)
+
+    def take(self, index: np.ndarray) -> GraspHypotheses:
+        """The trajectories at ``index`` (int array or slice), in that order."""
+        index = np.arange(len(self))[index]
+        return dataclasses.replace(
+            self, local=self.local[index], openings=self.openings[index],
+            scores=self.scores[index], kinds=tuple(self.kinds[i] for i in index),
+            antipodal=None if self.antipodal is None else self.antipodal_mask()[index],
+        )  # fmt: skip
+
     def first(self, n: int) -> GraspHypotheses:
         """The ``n`` most likely trajectories (the paper's "first N")."""
         if not (isinstance(n, int | np.integer) and n >= 1):
             raise InvalidArgumentError(f"n must be an int >= 1, got {n!r}")
-        return dataclasses.replace(
-            self, local=self.local[:n], openings=self.openings[:n], scores=self.scores[:n],
-            kinds=self.kinds[:n],
-        )  # fmt: skip
+        return self.take(slice(0, n))
 
     def with_reference(self, pose: np.ndarray) -> GraspHypotheses:
         return dataclasses.replace(self, reference_pose=np.asarray(pose, dtype=float).copy())

@@ -158,8 +158,11 @@ class GraspPlannerPolicy:
             False: the generator's first N, as the paper.
         person_margin: m of clearance the open gripper must keep from the person's hand at a
             trajectory's approach and grip waypoints for it to count as executable.
-        antipodal: generate antipodal grips only (:func:`.contact_model._fit_jaws`; False:
-            the learned ranking alone, as the paper).
+        antipodal: rank antipodal grips first (:func:`.contact_model._fit_jaws`) and select a
+            non-antipodal one only where no antipodal one is usable (half of
+            ``unreachable_penalty`` on the others' eq. (9) error, so a usable non-antipodal
+            grasp still beats an unusable antipodal one); False: the learned ranking alone, as
+            the paper.
         polish: one batched Gauss-Newton step after the DE generations of each cycle (the
             default settings; False: pure DE, the paper's solver). Ignored with
             ``ik_settings``.
@@ -327,6 +330,7 @@ class GraspPlannerPolicy:
             self.feasibility_report = None
             self.antipodal_fallback = self.generator.antipodal_fallback
         self.hypotheses = hypotheses.with_reference(tracked)
+        self._antipodal = self.hypotheses.antipodal_mask()  # (N,)
         self.de = DifferentialEvolutionIK(self.kinematics, self.checker, self.ik_settings,
                                           seed=self.seed)  # fmt: skip
         self.jacobian = (
@@ -463,6 +467,8 @@ class GraspPlannerPolicy:
         )
         usable = executable & ~self.rejected
         errors = paper_errors + np.where(usable, 0.0, self.unreachable_penalty)
+        if self.antipodal:  # the jaws' far face unseen: only where no antipodal one is usable
+            errors += np.where(self._antipodal, 0.0, 0.5 * self.unreachable_penalty)
         self.last_errors = errors
         if math.isfinite(self.delta_w) or self.selector.current is None:
             r, changed = self.selector.select(errors)  # eq. (10)
@@ -621,14 +627,14 @@ class GraspPlannerPolicy:
 
     def _expected_width(self, opening: float) -> bool:
         """Did the gripper close (``opening``, m) to within ``grip_width_tolerance`` of the
-        current trajectory's expected width? Wider than expected counts only for antipodal
-        grips (both jaw faces seen in the scan); otherwise the far side was never seen and
+        current trajectory's expected width? Wider than expected counts only for an antipodal
+        grip (both jaw faces seen in the scan); otherwise the far side was never seen and
         the object may be wider than the visible slab (traced: on a bar whose scan showed no
         antipodal grip, fallback grips expected 1.4-4 mm and closed at 24-46 mm)."""
         expected = float(self.hypotheses.openings[self.selector.current, -1])
         if opening < expected - self.grip_width_tolerance:
             return False
-        both_faces_seen = self.antipodal and not self.antipodal_fallback
+        both_faces_seen = self.antipodal and bool(self._antipodal[self.selector.current])
         return not both_faces_seen or opening <= expected + self.grip_width_tolerance
 
     def _person_still_holds(self, tracked: np.ndarray) -> bool:
