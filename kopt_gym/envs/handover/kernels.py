@@ -265,6 +265,21 @@ def person_sdf(points, cap_a, cap_ab, cap_r, box_centre, box_half):
     return out
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _in_frame(x, y, z, rot, pos):
+    """World point (x, y, z) in the frame at ``rot`` (3, 3), ``pos`` (3,): ``R^T (p - t)``."""
+    px, py, pz = x - pos[0], y - pos[1], z - pos[2]
+    return (rot[0, 0] * px + rot[1, 0] * py + rot[2, 0] * pz,
+            rot[0, 1] * px + rot[1, 1] * py + rot[2, 1] * pz,
+            rot[0, 2] * px + rot[1, 2] * py + rot[2, 2] * pz)  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _within(x, y, z, centre, reach) -> bool:
+    """Is (x, y, z) closer than ``reach`` to ``centre`` (3,)?"""
+    return (x - centre[0]) ** 2 + (y - centre[1]) ** 2 + (z - centre[2]) ** 2 < reach * reach
+
+
 @numba.njit(cache=True, nogil=True)
 def sphere_clearances(
     frames,  # (L, B, 3, 3) joint frames J_i (world)
@@ -333,27 +348,15 @@ def sphere_clearances(
                 table[b, i] = d
             # the person's hand, in its grip frame: R^T (p - t)
             if check_person:
-                px, py, pz = x - hand_pos[h, 0], y - hand_pos[h, 1], z - hand_pos[h, 2]
-                hr = hand_rot[h]
-                gx = hr[0, 0] * px + hr[1, 0] * py + hr[2, 0] * pz
-                gy = hr[0, 1] * px + hr[1, 1] * py + hr[2, 1] * pz
-                gz = hr[0, 2] * px + hr[1, 2] * py + hr[2, 2] * pz
-                reach = person_radius + r
-                if ((gx - person_centre[0]) ** 2 + (gy - person_centre[1]) ** 2
-                        + (gz - person_centre[2]) ** 2 < reach * reach):  # fmt: skip
+                gx, gy, gz = _in_frame(x, y, z, hand_rot[h], hand_pos[h])
+                if _within(gx, gy, gz, person_centre, person_radius + r):
                     d = _person_sdf(gx, gy, gz, cap_a, cap_ab, cap_len2, cap_r, box_centre,
                                     box_half) - r  # fmt: skip
                     if d < person[b, i]:
                         person[b, i] = d
             # the object's points, after its bounding sphere
-            px, py, pz = x - object_pos[o, 0], y - object_pos[o, 1], z - object_pos[o, 2]
-            orot = object_rot[o]
-            ox = orot[0, 0] * px + orot[1, 0] * py + orot[2, 0] * pz
-            oy = orot[0, 1] * px + orot[1, 1] * py + orot[2, 1] * pz
-            oz = orot[0, 2] * px + orot[1, 2] * py + orot[2, 2] * pz
-            reach = object_radius + r
-            if ((ox - object_centre[0]) ** 2 + (oy - object_centre[1]) ** 2
-                    + (oz - object_centre[2]) ** 2 < reach * reach):  # fmt: skip
+            ox, oy, oz = _in_frame(x, y, z, object_rot[o], object_pos[o])
+            if _within(ox, oy, oz, object_centre, object_radius + r):
                 # only a point that lowers this body's clearance matters: search within it
                 d, nearest = _nearest(ox, oy, oz, tree_points, tree_low, tree_high,
                                       tree_left, tree_right, tree_start, tree_stop, nearest,
