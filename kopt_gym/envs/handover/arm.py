@@ -391,13 +391,6 @@ class ArmClearance(NamedTuple):
         )
 
 
-def _box_sdf(points: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """Signed distance of points ``(3, ...)`` (box frame) to a box of half sizes ``half``."""
-    q = np.abs(points) - half.reshape(3, *([1] * (points.ndim - 1))).astype(points.dtype)
-    outside = np.sqrt(np.sum(np.maximum(q, 0.0) ** 2, axis=0))
-    return outside + np.minimum(q.max(axis=0), 0.0)
-
-
 # Self-collision candidates: chain bodies link1..7 = 0..6 and the fingers 7, 8 (both one joint
 # below link7), at least two joints apart. Sphere pairs that overlap in more than a fifth of
 # random configurations (near a joint, the conservative spheres nearly always touch) or in none
