@@ -435,13 +435,9 @@ class GraspGenerator:
         # held at some angles, 1-8 of 3000 candidates) and a planner needs alternatives. If the
         # scan shows none (a side never seen, e.g. a box's far face), the learned ranking alone,
         # as the paper, and ``antipodal_fallback``
-        self.antipodal_fallback = False
-        if antipodal:
-            if np.any(np.isfinite(scores) & antipodal_ok):
-                order = np.lexsort((-scores, ~antipodal_ok))  # antipodal first, then by score
-            else:
-                self.antipodal_fallback = True
-                order = np.argsort(-scores)
+        self.antipodal_fallback = antipodal and not np.any(np.isfinite(scores) & antipodal_ok)
+        if antipodal and not self.antipodal_fallback:
+            order = np.lexsort((-scores, ~antipodal_ok))  # antipodal first, then by score
         else:
             order = np.argsort(-scores)
         order = order[np.isfinite(scores[order])]
