@@ -21,7 +21,13 @@ from baselines.grasp_planner.contact_model import (
 )
 from baselines.grasp_planner.hypotheses import GraspHypotheses, pose_update
 from baselines.grasp_planner.ik import DifferentialEvolutionIK, IKSettings
-from baselines.grasp_planner.planners import PRMPlanner, densify, segment_free
+from baselines.grasp_planner.planners import (
+    LocalPlanner,
+    PRMPlanner,
+    densify,
+    least_clearance,
+    segment_free,
+)
 from baselines.grasp_planner.roadmap import RoadmapPlanner, edge_states
 from baselines.grasp_planner.selection import HysteresisSelector, use_global_planner
 from baselines.grasp_planner.task_space import task_space_error, trajectory_error
@@ -223,6 +229,40 @@ def test_the_roadmap_refuses_bad_settings(scene):
     with pytest.raises(InvalidArgumentError, match="start and goal"):
         RoadmapPlanner(checker, kinematics.joint_limits).plan(np.zeros(6), np.zeros(7),
                                                               info["object_pose"], 0.0)  # fmt: skip
+
+
+def test_the_guarded_grip_step_lets_the_jaws_reach_the_object_but_not_the_persons_hand(scene):
+    """The approach and the grip step towards an IK goal with the object not an obstacle
+    (``touch_object``): a goal with the jaws in the object is reached, one in the person's
+    hand is not (the step stops short, as far as the hand allows)."""
+    base, obs, info, kinematics, checker = scene
+    pose, opening = info["object_pose"], 0.04
+    start = obs["observation"][:7].astype(float)
+    rng = np.random.default_rng(0)
+    samples = start + rng.normal(0.0, 0.4, (4000, 7))
+    low, high = kinematics.joint_limits.T
+    samples = np.clip(samples, low, high)
+    c = checker.check(samples, pose, opening)
+    others = np.minimum.reduce([c.min_table(), c.self_collision])
+    assert least_clearance(checker.check(start[None], pose, opening))[0] > 0.0
+
+    def clear_way(goal):  # the straight segment keeps clear of all but the object
+        states = densify(np.stack([start, goal]), 0.02)
+        return least_clearance(checker.check(states, pose, opening), True).min() > 0.005
+
+    wanted = (c.min_object() < -0.005) & (c.min_person() > 0.01) & (others > 0.01)
+    into_object = [samples[k] for k in np.flatnonzero(wanted) if clear_way(samples[k])]
+    into_person = samples[(c.min_person() < -0.01) & (others > 0.01)]
+    assert len(into_object) and len(into_person), (len(into_object), len(into_person))
+    planner = LocalPlanner(checker, np.full(7, 10.0))  # one step reaches any goal
+    nxt, blocked = planner.step(start, into_object[0], pose, opening, touch_object=True)
+    assert not blocked and np.allclose(nxt, into_object[0])
+    nxt, blocked = planner.step(start, into_object[0], pose, opening)  # the tracking planner
+    assert not np.allclose(nxt, into_object[0])
+    nxt, blocked = planner.step(start, into_person[0], pose, opening, touch_object=True)
+    assert not np.allclose(nxt, into_person[0])
+    path = densify(np.stack([start, nxt]), 0.02)
+    assert checker.check(path, pose, opening).min_person().min() >= 0.0
 
 
 # ---------------------------------------------------------------------- grasp generation

@@ -42,11 +42,13 @@ def densify(path: np.ndarray, resolution: float) -> np.ndarray:
     return np.concatenate(out)
 
 
-def least_clearance(clearance) -> np.ndarray:
+def least_clearance(clearance, touch_object: bool = False) -> np.ndarray:
     """``(B,)`` m: each configuration's smallest clearance to the table, the person's hand, the
-    object and the arm itself."""
-    return np.minimum.reduce([clearance.min_table(), clearance.min_person(),
-                              clearance.min_object(), clearance.self_collision])  # fmt: skip
+    object (unless ``touch_object``: the jaws are meant to reach it) and the arm itself."""
+    parts = [clearance.min_table(), clearance.min_person(), clearance.self_collision]
+    if not touch_object:
+        parts.append(clearance.min_object())
+    return np.minimum.reduce(parts)
 
 
 def segment_free(
@@ -58,14 +60,17 @@ def segment_free(
     resolution: float = 0.02,
     person: bool = True,
     escape: bool = False,
+    touch_object: bool = False,
 ) -> bool:
-    """Whether the densified path ``(W, 7)`` keeps at least ``margin`` (m) from everything.
+    """Whether the densified path ``(W, 7)`` keeps at least ``margin`` (m) from everything
+    (but the object with ``touch_object``).
 
     ``escape=True`` accepts a path from a start that is already closer than ``margin`` (the
     person moved the object into the arm) as long as no later state is closer than the start:
     the arm may back out, never push further in."""
     states = densify(path, resolution)
-    least = least_clearance(checker.check(states, object_pose, opening, person=person))
+    least = least_clearance(checker.check(states, object_pose, opening, person=person),
+                            touch_object)  # fmt: skip
     required = min(margin, float(least[0])) if escape else margin
     return bool(np.all(least[1:] >= required)) and (escape or bool(least[0] >= margin))
 
@@ -127,8 +132,10 @@ class LocalPlanner:
         opening: float,
         person: bool = True,
         check: bool = True,
+        touch_object: bool = False,
     ) -> tuple[np.ndarray, bool]:
-        """``(next configuration (7,), blocked)``."""
+        """``(next configuration (7,), blocked)``; ``touch_object``: the object is not an
+        obstacle (the approach and the grip, where the jaws reach it)."""
         current = np.asarray(current, dtype=float)
         step = np.clip(np.asarray(goal, dtype=float) - current, -self.max_step, self.max_step)
         if not check:
@@ -137,7 +144,8 @@ class LocalPlanner:
             target = current + step
             path = np.stack([current, target])
             if segment_free(self.checker, path, object_pose, opening, self.margin,
-                            self.resolution, person, escape=True):  # fmt: skip
+                            self.resolution, person, escape=True,
+                            touch_object=touch_object):  # fmt: skip
                 return target, False
             step = step / 2
         return current.copy(), True

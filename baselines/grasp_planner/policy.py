@@ -74,6 +74,9 @@ GLOBAL_PLANNERS = ("roadmap", "ompl")
 CLOSED_ON_NOTHING = 0.004  # m: a gripper opening below this holds nothing
 GRIP_STILL = 0.0005  # m per cycle: an opening changing less than this has stopped closing
 CLOSE_TIMEOUT = 1.5  # s: a close whose opening has not settled by then is abandoned
+# phases whose joint goal is the grip trajectory's IK solution; their steps are checked against
+# the person's hand and the table (see act)
+GUARDED_PHASES = ("approach", "close", "retreat")
 _JAW_FLIP = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])  # 180 deg about the tool z axis
 
 
@@ -284,6 +287,7 @@ class GraspPlannerPolicy:
         self._enter("track")
         self.switches = 0
         self.aborts = 0
+        self.guard_stops = 0  # cycles whose step towards the grip goal was refused
         self.regrasps = 0
         self.grip_rejections = 0
         self.ik_calls = 0
@@ -404,6 +408,15 @@ class GraspPlannerPolicy:
             if self._person_still_holds(tracked):
                 self.regrasps += 1
                 self._enter("retreat")
+        if record["phase"] in GUARDED_PHASES:
+            # the grip goal is an IK solution per cycle: a step towards it (another branch, a
+            # jump of the tracked pose) may cut through the person's hand, which the IK's
+            # penalty sees only at the goal; so the step is checked as the local planner's,
+            # the object not an obstacle
+            goal, blocked = self.local.step(self.command, goal, object_pose, opening,
+                                            touch_object=True)  # fmt: skip
+            record["blocked"] = blocked
+            self.guard_stops += int(blocked)
         step = np.clip((goal - self.command) / self.max_step, -1.0, 1.0)
         self.command = np.clip(self.command + step * self.max_step, self.low, self.high)
         record["cycle_seconds"] = time.perf_counter() - start
