@@ -105,9 +105,10 @@ def run_job(job: Job) -> dict[str, Any]:
 # (2: the seeded roadmap replaced OMPL's PRM as the default global planner, Dec 24; 3: the
 # gripper squeezes with the Franka Hand's 70 N per jaw at its finger speed, Dec 24; 4: the
 # scripted reference stages its swing to the pre-grasp, Dec 24; 5: the generator ranks the
-# non-antipodal grips after the antipodal ones instead of dropping them, Dec 24), so a rerun
-# under --out never resumes from results of the code before
-RESULTS_VERSION = 5
+# non-antipodal grips after the antipodal ones instead of dropping them, Dec 24; 6: the
+# approach, close and retreat steps are checked against the person's hand and the table, Dec
+# 24), so a rerun under --out never resumes from results of the code before
+RESULTS_VERSION = 6
 
 
 def _key(job: Job) -> str:

@@ -681,7 +681,9 @@ class GraspPlannerPolicy:
         nothing); ``track_cycle_ms_median`` only the ``track`` cycles, Algorithm 1 proper
         (hypothesis update, IK for all N, selection and planning). ``global_queries``: global
         planner calls; ``global_roadmap_queries`` those whose straight segment was blocked (a
-        roadmap was built), ``global_plan_ms_max`` the longest of them (None: none)."""
+        roadmap was built), ``global_plan_ms_max`` the longest of them (None: none).
+        ``guard_stops``: cycles of the approach, close or retreat whose step towards the IK goal
+        was refused at the person's hand or the table."""
         track = [r for r in self.records if r["phase"] == "track" and "error" in r]
         cycle = np.array([r["cycle_seconds"] for r in self.records]) if self.records else None
         tracking = [r["cycle_seconds"] for r in self.records if r["phase"] == "track"]
@@ -693,6 +695,7 @@ class GraspPlannerPolicy:
             "task_error": float(np.mean([r["error"] for r in track])) if track else None,
             "ik_calls": self.ik_calls,
             "aborted_approaches": self.aborts,
+            "guard_stops": self.guard_stops,
             "regrasps": self.regrasps,
             "grip_rejections": self.grip_rejections,
             "antipodal_fallback": bool(getattr(self, "antipodal_fallback", False)),
