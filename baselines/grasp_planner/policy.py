@@ -24,7 +24,11 @@ Every control cycle (one env step, 1/30 s):
   whose release after such a close dropped it) is rejected before the release: open, mark the
   trajectory as failed, back out along it (``retreat``) and plan again. While it holds, if the
   tracked object moves more than ``regrasp_distance`` (the person has not let go: a finger
-  missed the object), open, back out and plan again (our additions, as the two below).
+  missed the object), open, back out and plan again (our additions, as the two below). Every
+  step of the approach, the close and the retreat towards that cycle's IK solution is checked
+  as the local planner's, against the person's hand and the table, the object not an obstacle
+  (``GUARDED_PHASES``): the IK penalises a collision only at its goal, and a traced lego toy
+  close (seed 28009) commanded a configuration 17 mm inside the person's palm.
 
 Why the arm stops following the object once the jaws hold it: after the person lets go, the
 tracker sees the carried object move with the arm, and the grip goal computed from that pose
