@@ -107,8 +107,9 @@ def run_job(job: Job) -> dict[str, Any]:
 # scripted reference stages its swing to the pre-grasp, Dec 24; 5: the generator ranks the
 # non-antipodal grips after the antipodal ones instead of dropping them, Dec 24; 6: the
 # approach, close and retreat steps are checked against the person's hand and the table, Dec
-# 24), so a rerun under --out never resumes from results of the code before
-RESULTS_VERSION = 6
+# 24; 7: the joint commands move at 0.9 of the speed the simulated arm sustains instead of the
+# datasheet's, Dec 24), so a rerun under --out never resumes from results of the code before
+RESULTS_VERSION = 7
 
 
 def _key(job: Job) -> str:

@@ -419,6 +419,36 @@ def test_bad_input_gives_clear_errors():
         GraspPlannerPolicy(env, grip_width_tolerance=-0.01)
     with pytest.raises(InvalidArgumentError, match="person_margin"):
         GraspPlannerPolicy(env, person_margin=-0.01)
+    for fraction in (0.0, 1.5):
+        with pytest.raises(InvalidArgumentError, match="speed_fraction"):
+            GraspPlannerPolicy(env, speed_fraction=fraction)
+    env.close()
+
+
+def test_the_sustained_joint_speed_is_the_simulated_arms_top_speed():
+    from kopt_gym.envs.handover import robot
+
+    env = gym.make("kopt_gym/Handover-v0", object="can", motion="linear", speed=0.01)
+    env.reset(seed=0)
+    data = env.unwrapped.data
+    sustained = robot.sustained_joint_speed(env.unwrapped.model)
+    assert np.allclose(sustained, [0.87] * 4 + [1.2] * 3)
+    assert np.all(sustained < robot.MAX_JOINT_SPEED)
+    # joint 4 (elbow) and joint 6 driven with targets at the datasheet speed for 0.6 s: the
+    # arm tops out at the sustained speed, the targets run away from it
+    action = np.zeros(9, dtype=np.float32)
+    action[[3, 5]] = 1.0
+    action[7] = 1.0  # gripper open
+    start = data.qpos[:7].copy()
+    top = np.zeros(7)
+    for _ in range(18):
+        env.step(action)
+        top = np.maximum(top, np.abs(data.qvel[:7]))
+    assert top[3] == pytest.approx(sustained[3], rel=0.05)
+    assert top[5] == pytest.approx(sustained[5], rel=0.05)
+    lag = env.unwrapped._targets - data.qpos[:7]
+    assert lag[3] > 0.5 and lag[5] > 0.5  # 18 steps x 0.0725 rad of target, the arm ~0.5 rad
+    assert np.all(np.abs(data.qpos[:7] - start)[[0, 1, 2, 4, 6]] < 0.05)
     env.close()
 
 
@@ -517,15 +547,26 @@ def test_a_short_handover_of_a_slowly_moving_can_succeeds():
     obs, info = env.reset(seed=0)
     policy.reset(obs, info)
     arm_steps, tools = [], []  # after the person let go
+    commands, lags = [policy.command.copy()], []
+    joints = env.unwrapped.data.qpos[:7]
     while True:
         action = policy.act(obs, info)
+        commands.append(policy.command.copy())
         obs, _, terminated, truncated, info = env.step(action)
+        lags.append(np.abs(policy.command - joints).max())
+        # the env's joint targets are the policy's commands (the action in the env's units)
+        assert np.allclose(env.unwrapped._targets, policy.command, atol=1e-6)
         if info["released"]:
             arm_steps.append(action[:7])
             tools.append(obs["achieved_goal"][4:])
         if terminated or truncated:
             break
     assert info["outcome"] == "success"
+    # the commands move no faster than the arm sustains, so the arm stays on them (with the
+    # datasheet's speeds, speed_fraction=None, joint 4 fell 0.75 rad behind in this episode)
+    steps = np.abs(np.diff(np.asarray(commands), axis=0))
+    assert np.all(steps <= policy.max_step + 1e-12)
+    assert max(lags) < 0.1
     # Once the jaws hold the can the arm stops following it (it would chase the object it
     # carries): no joint step after the release, the tool only settles onto its last target.
     assert len(arm_steps) > 0 and np.all(np.asarray(arm_steps) == 0.0)

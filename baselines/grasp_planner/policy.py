@@ -12,6 +12,9 @@ Every control cycle (one env step, 1/30 s):
 - steps 15-17: the local planner (one collision-checked joint step towards the approach waypoint
   ``c_1r``) or, when ``||c^c - c_1r||^2 > delta_c`` (eq. 11), the global planner (PRM), whose
   path is then followed at the joint speed limits (its goal re-targeted while the object moves);
+  every joint command moves at most ``speed_fraction`` of the speed the simulated arm sustains
+  (our addition: the env lets the targets move at the datasheet's speeds, which the damped,
+  torque-limited joints cannot follow, so the arm would leave the path the planners checked);
 - steps 18-21: once permitted to grasp (the tool has stayed within ``grasp_tolerance`` of the
   approach waypoint for ``settle_time``, the simulated person's permission), the grasp
   trajectory is executed relative to the moving object: approach to the grip waypoint over
@@ -173,6 +176,14 @@ class GraspPlannerPolicy:
         polish: one batched Gauss-Newton step after the DE generations of each cycle (the
             default settings; False: pure DE, the paper's solver). Ignored with
             ``ik_settings``.
+        speed_fraction: the joint commands move at most this fraction (in (0, 1]) of the
+            speed the simulated arm sustains (:func:`robot.sustained_joint_speed`: its
+            servos' torque limit over the joints' damping, 0.87 / 1.2 rad/s), so that the
+            commanded path, which the planners and the guard check, is the path the arm
+            takes; None: the datasheet limits the env's targets may move at (2.175 / 2.61
+            rad/s; the runs before Dec 24's sixth session), which the arm cannot follow: on
+            an approach traced then joint 4 ran 0.2-0.3 rad behind its command, the jaws
+            left the checked path and struck the object and the person's hand.
         seed: seeds the IK's evolution.
     """
 
@@ -208,6 +219,7 @@ class GraspPlannerPolicy:
         person_margin: float = 0.02,
         antipodal: bool = True,
         polish: bool = True,
+        speed_fraction: float | None = 0.9,
         seed: int = 0,
     ) -> None:
         if not (isinstance(n_hypotheses, int | np.integer) and n_hypotheses >= 1):
@@ -242,7 +254,17 @@ class GraspPlannerPolicy:
         self.unreachable_penalty = check_threshold("unreachable_penalty", unreachable_penalty)
         self.collision_penalty = float(collision_penalty)
         self.dt = self.env.dt
-        self.max_step = robot.MAX_JOINT_SPEED * self.dt
+        self._action_step = robot.MAX_JOINT_SPEED * self.dt  # (7,) rad: the env's action unit
+        if speed_fraction is None:
+            self.speed_fraction = None
+            self.max_step = self._action_step
+        else:
+            self.speed_fraction = check_threshold("speed_fraction", speed_fraction, 0.0, 1.0)
+            if self.speed_fraction == 0:
+                raise InvalidArgumentError("speed_fraction must be in (0, 1] (or None)")
+            sustained = robot.sustained_joint_speed(self.env.model)
+            speed = np.minimum(robot.MAX_JOINT_SPEED, self.speed_fraction * sustained)
+            self.max_step = speed * self.dt  # (7,) rad per control cycle
         self.kinematics = self.env.arm_kinematics()
         self.low, self.high = self.kinematics.joint_limits.T
         self.generator = generator if generator is not None else default_generator()
@@ -421,12 +443,14 @@ class GraspPlannerPolicy:
                                             touch_object=True)  # fmt: skip
             record["blocked"] = blocked
             self.guard_stops += int(blocked)
-        step = np.clip((goal - self.command) / self.max_step, -1.0, 1.0)
-        self.command = np.clip(self.command + step * self.max_step, self.low, self.high)
+        step = np.clip(goal - self.command, -self.max_step, self.max_step)
+        command = np.clip(self.command + step, self.low, self.high)
+        action = (command - self.command) / self._action_step  # in the env's units
+        self.command = command
         record["cycle_seconds"] = time.perf_counter() - start
         record["ik_calls"] = self.ik_calls
         self.records.append(record)
-        return np.concatenate([step, [gripper, release]]).astype(np.float32)
+        return np.concatenate([action, [gripper, release]]).astype(np.float32)
 
     def _object_estimate(self, tracked: np.ndarray, age: float) -> np.ndarray:
         """The tracked pose, or (``extrapolate``) its constant-velocity prediction for now +
@@ -566,7 +590,7 @@ class GraspPlannerPolicy:
         return np.where(self.flipped[:, None, None], geometry.compose(world, _JAW_FLIP), world)
 
     def _follow_path(self) -> np.ndarray:
-        """Advance along the global path by at most the joint speed limits."""
+        """Advance along the global path by at most ``max_step`` per joint this cycle."""
         path = self.path
         q = self.command.copy()
         budget = 1.0  # fraction of this cycle's joint-speed budget still unused

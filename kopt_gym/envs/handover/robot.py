@@ -33,6 +33,7 @@ limit is twice the grasp force.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import mujoco
@@ -57,6 +58,7 @@ __all__ = [
     "GRIPPER_KV",
     "HOME_QPOS",
     "MAX_JOINT_SPEED",
+    "sustained_joint_speed",
     "franka_assets_dir",
     "panda_spec",
     "panda_model",
@@ -86,6 +88,38 @@ _TOOL_Z = 0.1654 + 0.06
 MAX_JOINT_SPEED = np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61])
 # A "ready" posture: the tool 0.46 m in front of the base and 0.46 m above it, pointing down.
 HOME_QPOS = np.array([0.0, -0.3, 0.0, -2.0, 0.0, 0.1, 0.785])
+
+
+def sustained_joint_speed(model: mujoco.MjModel) -> np.ndarray:
+    """``(7,)`` rad/s: per arm joint of ``model`` (the arm alone or a scene holding it), the
+    speed at which its servo's torque limit balances the joint's damping, the fastest the
+    simulated arm keeps up: 87 N m / 100 N m s/rad = 0.87 rad/s on joints 1-4 and 12 / 10 =
+    1.2 rad/s on joints 5-7, against the datasheet's :data:`MAX_JOINT_SPEED` (2.175 / 2.61),
+    which the env's joint targets may move at. A target moving faster runs ahead of the arm
+    (traced on a Table 1 approach: joint 4 0.25 rad behind its target at 0.84 rad/s)."""
+    joint_type = mujoco.mjtObj.mjOBJ_JOINT
+    names = [mujoco.mj_id2name(model, joint_type, j) or "" for j in range(model.njnt)]
+    speeds = np.full(len(ARM_JOINTS), np.inf)
+    for i, joint in enumerate(ARM_JOINTS):
+        found = [j for j, name in enumerate(names) if name.endswith(joint)]
+        if len(found) != 1:
+            raise InvalidArgumentError(
+                f"the model has {len(found)} joints named *{joint}; pass the arm's model or a "
+                "scene holding one Panda"
+            )
+        jid = found[0]
+        driving = np.flatnonzero((model.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT)
+                                 & (model.actuator_trnid[:, 0] == jid))  # fmt: skip
+        torque = np.inf
+        for a in driving:
+            if model.actuator_forcelimited[a]:
+                torque = min(torque, float(np.abs(model.actuator_forcerange[a]).max()))
+        if model.jnt_actfrclimited[jid]:
+            torque = min(torque, float(np.abs(model.jnt_actfrcrange[jid]).max()))
+        damping = float(model.dof_damping[model.jnt_dofadr[jid]])
+        if damping > 0 and math.isfinite(torque):
+            speeds[i] = torque / damping
+    return speeds
 
 
 def franka_assets_dir() -> Path:
