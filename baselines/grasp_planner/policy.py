@@ -259,9 +259,11 @@ class GraspPlannerPolicy:
             self.speed_fraction = None
             self.max_step = self._action_step
         else:
-            self.speed_fraction = check_threshold("speed_fraction", speed_fraction, 0.0, 1.0)
-            if self.speed_fraction == 0:
-                raise InvalidArgumentError("speed_fraction must be in (0, 1] (or None)")
+            if not (isinstance(speed_fraction, int | float) and 0.0 < speed_fraction <= 1.0):
+                raise InvalidArgumentError(
+                    f"speed_fraction must be a number in (0, 1] or None, got {speed_fraction!r}"
+                )
+            self.speed_fraction = float(speed_fraction)
             sustained = robot.sustained_joint_speed(self.env.model)
             speed = np.minimum(robot.MAX_JOINT_SPEED, self.speed_fraction * sustained)
             self.max_step = speed * self.dt  # (7,) rad per control cycle
