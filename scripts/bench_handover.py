@@ -11,7 +11,9 @@
   (pure DE IK on the raw tracked pose, the generator's first N, no antipodal / executability /
   jaw-symmetry / width tests), fixed grasp = never switch, always switch = delta_w 0, Jacobian
   IK) on ``--baseline-episodes`` trials per object, each with an exact McNemar p against the
-  planner on the same (object, seed) trials.
+  planner on the same (object, seed) trials and what it cost (median policy ms per step and
+  ``track`` cycle ms; the env waits for the policy, so a success rate alone does not say a
+  policy keeps up with 30 Hz: mink's Jacobian IK solves the N x m waypoints one at a time).
 - Table 2: N = 10 / 20 / 30 on the semi-controlled tracks (``track_translate`` +
   ``track_rotate``, tracking only for ``--track-seconds``, ``--track-seeds`` seeded
   episodes per track) of big can, dishwash, lego toy: switches (summed over the cell's tracks)
@@ -242,8 +244,12 @@ def main(argv: list[str] | None = None) -> dict:
 
     baselines = {}
     lines += ["", "## Baselines (random motion, same objects and seeds)", "",
-              "| policy | success % | episodes | failures | McNemar p vs planner |",
-              "|---|---|---|---|---|"]  # fmt: skip
+              "The env waits for the policy (lockstep): compute costs no simulated time, so a "
+              "success rate does not say the policy keeps up with the 30 Hz control rate; the "
+              "last two columns say what it cost (median over the episodes).", "",
+              "| policy | success % | episodes | failures | McNemar p vs planner "
+              "| policy ms per step | `track` cycle ms |",
+              "|---|---|---|---|---|---|---|"]  # fmt: skip
     groups: dict = {}
     for job, result in by_tag.get("baseline", []):
         groups.setdefault(job[0], []).extend({**e, "object": job[1]} for e in result["episodes"])
@@ -259,10 +265,14 @@ def main(argv: list[str] | None = None) -> dict:
         rate = counts["success"] / len(eps)
         fails = {o: c for o, c in counts.items() if o != "success" and c}
         p = None if name == SAME_TRIALS else _mcnemar(planner_same, eps)
+        policy_ms = _median_of(eps, lambda e: e.get("policy_ms"))
+        track_ms = _median_of(eps, lambda e: (e.get("summary") or {}).get("track_cycle_ms_median"))
         baselines[name] = {"success_rate": rate, "episodes": len(eps), "failures": fails,
-                           "mcnemar_p": p}  # fmt: skip
+                           "mcnemar_p": p, "policy_ms": policy_ms,
+                           "track_cycle_ms": track_ms}  # fmt: skip
         lines.append(f"| {name} | {100 * rate:.0f} | {len(eps)} | {fails or '-'} | "
-                     f"{'-' if p is None else f'{p:.3g}'} |")  # fmt: skip
+                     f"{'-' if p is None else f'{p:.3g}'} | {_ms(policy_ms)} | "
+                     f"{_ms(track_ms)} |")  # fmt: skip
 
     tables = track_tables(by_tag)
     table2, table3 = tables["table2"], tables["table3"]
@@ -426,6 +436,16 @@ def _format_failures(fails: dict[str, int], phases: dict[str, dict[str, int]]) -
         where = ", ".join(f"{p} {c}" for p, c in sorted(phases.get(outcome, {}).items()))
         parts.append(f"{outcome} {count}" + (f" ({where})" if where else ""))
     return "; ".join(parts)
+
+
+def _median_of(episodes: list[dict], value) -> float | None:
+    """Median of ``value(episode)`` over the episodes that record it (None if none does)."""
+    values = [v for v in map(value, episodes) if v is not None]
+    return float(np.median(values)) if values else None
+
+
+def _ms(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f}"
 
 
 def _mcnemar(ours: list[dict], theirs: list[dict]) -> float | None:

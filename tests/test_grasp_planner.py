@@ -601,6 +601,26 @@ def test_bench_handover_cycle_rate_takes_each_experiments_median_track_cycle():
     assert rows == {"Table 1": (12.0, 10.0, 30.0, 3), "Table 2, N = 20": (26.0, 25.0, 27.0, 2)}
 
 
+def test_baseline_costs_skip_episodes_that_do_not_record_them():
+    """The baseline table's cost columns: the median over the episodes that record the value
+    (the scripted reference has no ``track`` cycle: '-', never a zero that would look fast)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import bench_handover
+
+    def track(e):
+        return (e.get("summary") or {}).get("track_cycle_ms_median")
+
+    planner = [{"policy_ms": 9.0, "summary": {"track_cycle_ms_median": v}} for v in (20, None, 30)]
+    scripted = [{"policy_ms": 2.0, "summary": {}}, {"policy_ms": 4.0}]
+    assert bench_handover._median_of(planner, track) == 25.0
+    assert bench_handover._median_of(scripted, track) is None
+    assert bench_handover._median_of(scripted, lambda e: e.get("policy_ms")) == 3.0
+    assert bench_handover._ms(None) == "-" and bench_handover._ms(238.354) == "238.4"
+
+
 def test_handover_jobs_resume_from_the_cache_but_not_across_a_results_version(
     tmp_path, monkeypatch
 ):
