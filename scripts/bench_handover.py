@@ -266,7 +266,7 @@ def main(argv: list[str] | None = None) -> dict:
         fails = {o: c for o, c in counts.items() if o != "success" and c}
         p = None if name == SAME_TRIALS else _mcnemar(planner_same, eps)
         policy_ms = _median_of(eps, lambda e: e.get("policy_ms"))
-        track_ms = _median_of(eps, lambda e: (e.get("summary") or {}).get("track_cycle_ms_median"))
+        track_ms = _track_cycles({name: eps}).get(name, (None,))[0]  # None: no track cycle
         baselines[name] = {"success_rate": rate, "episodes": len(eps), "failures": fails,
                            "mcnemar_p": p, "policy_ms": policy_ms,
                            "track_cycle_ms": track_ms}  # fmt: skip
