@@ -28,9 +28,14 @@ Training (Adam, lr 1e-3, ``batch_size`` sequences per iteration):
 Loss (``loss=``): ``"smooth_l1"`` is the report's (section 5.2) on every standardised output;
 ``"geodesic"`` is smooth-L1 on the standardised position change plus smooth-L1 of the geodesic
 angle between the estimated and the true orientation, in units of the training data's RMS
-rotation per step. ``sigma`` sets the smooth-L1 transition: a number is the report's sigma
-(quadratic below ``|r| = 1 / sigma^2`` standard deviations; the report's 0.3 puts that at 11
-standard deviations, where almost no residual reaches, so it is effectively L2);
+rotation per step. With ``symmetry_axis`` (an object symmetric about a body axis: the
+egg, the pen) the rotation term is the angle between the estimated and the true axis, the
+symmetry-aware error the benchmark scores (a spin about the axis, which the hand can hardly
+feel, no longer dilutes the gradient of the tilt it can), plus ``spin_weight`` times the full
+geodesic angle, which keeps the spin anchored (the palm-frame input carries it).
+``sigma`` sets the smooth-L1 transition: a number is the report's sigma (quadratic below
+``|r| = 1 / sigma^2`` standard deviations; the report's 0.3 puts that at 11 standard deviations,
+where almost no residual reaches, so it is effectively L2);
 ``"auto"`` sets the transition per output to Huber's 95 %-efficiency constant 1.345 times the
 residuals' robust scale (1.4826 x the median absolute residual, re-estimated every iteration and
 smoothed with an EMA of 0.99): the loss turns linear exactly where residuals become outliers,
@@ -81,6 +86,7 @@ __all__ = [
     "CHECKPOINT_FORMAT",
     "CHECKPOINT_VERSION",
     "LOSSES",
+    "rotation_residuals",
     "MLPPredictor",
     "smooth_l1",
     "huber_beta",
@@ -122,6 +128,17 @@ def smooth_l1(x: torch.Tensor, sigma: float = 0.3, beta=None) -> torch.Tensor:
 def huber_beta(residuals: torch.Tensor) -> torch.Tensor:
     """Per-column smooth-L1 threshold ``1.345 * 1.4826 * median |r|`` of ``(N, C)`` residuals."""
     return HUBER_K * MAD_TO_SIGMA * residuals.detach().abs().median(dim=0).values
+
+
+def rotation_residuals(estimate, truth, symmetry_axis=None):
+    """The geodesic loss's rotation residuals (rad) of ``(B, 4)`` quaternions: ``(B, 1)`` the
+    full angle, or with ``symmetry_axis`` ``(3,)`` (body frame, symmetric end to end) ``(B, 2)``
+    the axis's angle, then the full angle."""
+    full = Q.angle_between(estimate, truth)
+    if symmetry_axis is None:
+        return full[:, None]
+    tilt = Q.axis_angle_between(estimate, truth, symmetry_axis)
+    return torch.stack([tilt, full], dim=1) if torch.is_tensor(full) else np.stack([tilt, full], 1)
 
 
 # -- the report's 55-D encoding as plain functions (eq. (1) inputs, eq. (3) update) -----------
@@ -277,6 +294,10 @@ class MLPPredictor(InHandEstimator):
         sigma: smooth-L1 parameter (report: 0.3) or ``"auto"`` (Huber scale, per output).
         noise: ``(position m, rotation rad)``: the largest RMS size of the error injected into
             the previous pose during training; ``(0, 0)`` for none.
+        symmetry_axis: with ``loss="geodesic"``, the object's symmetry axis ``(3,)`` in its
+            body frame (symmetric end to end): the rotation loss on that axis's angle (see the
+            module docstring); None scores the full rotation.
+        spin_weight: the weight of the full geodesic angle beside the axis angle.
         unroll: steps per training sequence (1: one-step, the report's).
         unroll_from: train one step at a time (``batch_size * unroll`` rows per iteration, the
             same number of pairs) until this iteration, unrolled afterwards (0: unrolled from
@@ -307,6 +328,8 @@ class MLPPredictor(InHandEstimator):
         noise: tuple[float, float] = (0.0, 0.0),
         unroll: int = 1,
         unroll_from: int = 0,
+        symmetry_axis: tuple[float, float, float] | None = None,
+        spin_weight: float = 0.1,
         hidden: tuple[int, ...] = (500, 500),
         lr: float = 1e-3,
         batch_size: int = 128,
@@ -325,6 +348,16 @@ class MLPPredictor(InHandEstimator):
         noise = tuple(float(v) for v in noise)
         if len(noise) != 2 or min(noise) < 0 or not all(math.isfinite(v) for v in noise):
             raise InvalidArgumentError(f"noise={noise}; pass (metres >= 0, radians >= 0)")
+        if symmetry_axis is not None:
+            axis = np.asarray(symmetry_axis, dtype=float)
+            if loss != "geodesic" or axis.shape != (3,) or not np.linalg.norm(axis) > 0:
+                raise InvalidArgumentError(
+                    f"symmetry_axis={symmetry_axis!r} with loss={loss!r}; pass a non-zero "
+                    "3-vector with loss='geodesic'"
+                )
+            symmetry_axis = [float(v) for v in axis / np.linalg.norm(axis)]
+        if not (math.isfinite(float(spin_weight)) and float(spin_weight) >= 0):
+            raise InvalidArgumentError(f"spin_weight={spin_weight}; pass a number >= 0")
         hidden = tuple(int(h) for h in hidden)
         if not hidden or min(hidden) < 1:
             raise InvalidArgumentError(f"hidden={hidden}; pass positive layer widths")
@@ -348,6 +381,8 @@ class MLPPredictor(InHandEstimator):
             noise=list(noise),
             unroll=int(unroll),
             unroll_from=int(unroll_from),
+            symmetry_axis=symmetry_axis,
+            spin_weight=float(spin_weight),
             hidden=list(hidden),
             lr=float(lr),
             batch_size=int(batch_size),
@@ -399,7 +434,9 @@ class MLPPredictor(InHandEstimator):
 
     @property
     def _loss_width(self) -> int:
-        return 4 if self.config["loss"] == "geodesic" else self.encoding.target_dim
+        if self.config["loss"] != "geodesic":
+            return self.encoding.target_dim
+        return 4 if self.config["symmetry_axis"] is None else 5  # position, rotation (, full)
 
     def to(self, device: str) -> MLPPredictor:
         """Move training to ``device`` ("cpu", "cuda", "auto"); returns ``self``."""
@@ -506,8 +543,9 @@ class MLPPredictor(InHandEstimator):
                          else truth[:, s + 1, 4:] - est[:, 4:])  # fmt: skip
                 target = (shift - nm["y_mean"][pos]) / nm["y_std"][pos]
                 est = enc.apply(est, out * nm["y_std"] + nm["y_mean"])
-                angle = Q.angle_between(est[:, :4], truth[:, s + 1, :4]) / nm["rot_scale"]
-                r = torch.cat([out[:, pos] - target, angle[:, None]], dim=1)
+                angle = rotation_residuals(est[:, :4], truth[:, s + 1, :4],
+                                           cfg["symmetry_axis"]) / nm["rot_scale"]  # fmt: skip
+                r = torch.cat([out[:, pos] - target, angle], dim=1)
             else:
                 target = (enc.targets(est, truth[:, s + 1]) - nm["y_mean"]) / nm["y_std"]
                 est = enc.apply(est, out * nm["y_std"] + nm["y_mean"])
@@ -526,9 +564,11 @@ class MLPPredictor(InHandEstimator):
     def _weighted(self, r: torch.Tensor, beta: torch.Tensor | None) -> torch.Tensor:
         sigma = self.config["sigma"]
         if self.config["loss"] == "geodesic":  # position and rotation weigh the same
-            b_pos = None if beta is None else beta[:3]
-            b_rot = None if beta is None else beta[3:]
-            return 0.5 * (smooth_l1(r[:, :3], sigma, b_pos) + smooth_l1(r[:, 3:], sigma, b_rot))
+            b = [None] * 5 if beta is None else [beta[:3], *beta[3:]]
+            loss = 0.5 * (smooth_l1(r[:, :3], sigma, b[0]) + smooth_l1(r[:, 3:4], sigma, b[1]))
+            if r.shape[1] == 5:  # the full angle beside the symmetry axis's
+                loss = loss + 0.5 * self.config["spin_weight"] * smooth_l1(r[:, 4:], sigma, b[2])
+            return loss
         return smooth_l1(r, sigma, beta)
 
     def _validate(self, val: list[dict[str, np.ndarray]]) -> dict[str, float]:

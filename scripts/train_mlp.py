@@ -8,7 +8,8 @@ Usage:
         --update rotvec --loss geodesic --sigma auto --noise 0.007 0.08 --unroll 8 \\
         --batch-size 16 --extras velocities targets
     palm-frame 6-D input, rotation-vector update with a geodesic loss, noise injection and
-    8-step unrolled training, with joint velocities and actuator targets as extra inputs.
+    8-step unrolled training, with joint velocities and actuator targets as extra inputs; add
+    ``--symmetry-axis 0 0 1`` for the egg or the pen to score the rotation by their axis.
 
 Whole episodes are held out for validation (``PairDataset.split_by_episode`` with ``--seed``).
 Every ``--eval-every`` iterations the mean training loss and the held-out one-step validation
@@ -59,6 +60,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         metavar=("M", "RAD"),
         help="noise injected into the previous pose (max position m, rotation rad)",
     )
+    p.add_argument(
+        "--symmetry-axis",
+        type=float,
+        nargs=3,
+        default=None,
+        metavar=("X", "Y", "Z"),
+        help="with --loss geodesic: score the rotation by the angle of this body axis (the "
+        "egg's and the pen's: 0 0 1), plus --spin-weight times the full angle",
+    )
+    p.add_argument("--spin-weight", type=float, default=0.1)
     p.add_argument("--unroll", type=int, default=1, help="steps per training sequence")
     p.add_argument(
         "--unroll-from",
@@ -102,7 +113,8 @@ def model_options(args: argparse.Namespace) -> dict:
     """MLPPredictor keyword arguments from the command line."""
     return dict(inputs=args.inputs, update=args.update, extras=tuple(args.extras),
                 loss=args.loss, sigma=args.sigma, noise=tuple(args.noise), unroll=args.unroll,
-                unroll_from=args.unroll_from,
+                unroll_from=args.unroll_from, spin_weight=args.spin_weight,
+                symmetry_axis=None if args.symmetry_axis is None else tuple(args.symmetry_axis),
                 lr=args.lr, batch_size=args.batch_size, hidden=tuple(args.hidden))  # fmt: skip
 
 

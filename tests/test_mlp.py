@@ -17,9 +17,16 @@ from kopt_gym import quaternion as Q
 from kopt_gym.envs.shadow_hand.kinematics import shadow_palm
 from kopt_gym.envs.shadow_hand.pairs import PairDataset, PairMetadata, PairWriter
 from kopt_gym.errors import CheckpointError, InvalidArgumentError, NotFittedError
-from kopt_gym.metrics import position_error_mm, rotation_error_deg
+from kopt_gym.metrics import position_error_mm, rotation_error_deg, symmetric_rotation_error_deg
 from predictors.hand_encoding import INPUTS, UPDATES, Encoding
-from predictors.mlp import MLPPredictor, apply_update, huber_beta, smooth_l1, targets
+from predictors.mlp import (
+    MLPPredictor,
+    apply_update,
+    huber_beta,
+    rotation_residuals,
+    smooth_l1,
+    targets,
+)
 from predictors.pose_estimator import HandReading
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -266,6 +273,55 @@ def test_unrolled_loss_feeds_the_estimate_back_through_time(trained_palm, pairs,
     model._net.eval()
 
 
+def test_symmetry_aware_loss_spares_the_spin_and_keeps_the_tilt():
+    """With a symmetry axis, a spin about it costs only ``spin_weight`` of what a tilt of the
+    same angle costs; without one, both cost the same."""
+    axis = np.array([0.0, 0.0, 1.0])
+    truth = torch.as_tensor(Rotation.random(64, random_state=3).as_quat(scalar_first=True))
+    angle = 0.3  # rad
+    spin = Q.multiply(truth, torch.as_tensor(Rotation.from_rotvec(angle * axis).as_quat(
+        scalar_first=True)))  # fmt: skip
+    tilt = Q.multiply(truth, torch.as_tensor(Rotation.from_rotvec([angle, 0, 0]).as_quat(
+        scalar_first=True)))  # fmt: skip
+    np.testing.assert_allclose(rotation_residuals(spin, truth, axis), [[0, angle]] * 64,
+                               atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(rotation_residuals(tilt, truth, axis), [[angle, angle]] * 64,
+                               atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(rotation_residuals(spin, truth), rotation_residuals(tilt, truth))
+    model = MLPPredictor(**PALM, **SMALL, symmetry_axis=(0, 0, 2), spin_weight=0.1)
+    assert model.config["symmetry_axis"] == [0.0, 0.0, 1.0]  # unit
+    pos = torch.zeros(64, 3)
+    losses = [model._weighted(torch.cat([pos, rotation_residuals(q, truth, axis)], 1),
+                              torch.full((5,), 0.01)).item() for q in (spin, tilt)]  # fmt: skip
+    assert losses[0] == pytest.approx(0.1 * 0.5 * (angle - 0.005))  # the L1 branch
+    assert losses[1] == pytest.approx(1.1 * 0.5 * (angle - 0.005))
+    with pytest.raises(InvalidArgumentError, match="symmetry_axis"):
+        MLPPredictor(symmetry_axis=(0, 0, 1))  # the report's smooth-L1 has no angle to score
+    with pytest.raises(InvalidArgumentError, match="symmetry_axis"):
+        MLPPredictor(**PALM, symmetry_axis=(0, 0, 0))
+    with pytest.raises(InvalidArgumentError, match="spin_weight"):
+        MLPPredictor(**PALM, symmetry_axis=(0, 0, 1), spin_weight=-1)
+
+
+def test_training_with_a_symmetry_axis_learns_and_round_trips(pairs, split, tmp_path):
+    train, val = split
+    with PairDataset.open(pairs) as ds:
+        model = MLPPredictor(**PALM, **SMALL, seed=0, unroll=3, batch_size=32,
+                             symmetry_axis=(0, 0, 1))  # fmt: skip
+        model.fit(ds, train, val_rows=val, iterations=400, eval_every=100)
+        d = ds.read(val)
+    pred = model.predict_batch(*readings(d), d["object_prev"])
+    axis = (0.0, 0.0, 1.0)
+    tilt, tilt0 = (symmetric_rotation_error_deg(d["object"], p, axis).mean()
+                   for p in (pred, d["object_prev"]))  # fmt: skip
+    pos, pos0 = (position_error_mm(d["object"], p).mean() for p in (pred, d["object_prev"]))
+    assert pos < 0.5 * pos0 and tilt < 0.9 * tilt0  # beats the constant pose
+    loaded = MLPPredictor.load(model.save(tmp_path / "axis.pt"))
+    assert loaded.config == model.config and loaded.config["symmetry_axis"] == [0.0, 0.0, 1.0]
+    objects, hands = _episode(seed=4, steps=30)
+    np.testing.assert_array_equal(model.track(objects[0], hands), loaded.track(objects[0], hands))
+
+
 def _same_weights(a: MLPPredictor, b: MLPPredictor) -> bool:
     pa, pb = a._net.state_dict(), b._net.state_dict()
     return pa.keys() == pb.keys() and all(torch.equal(pa[k], pb[k]) for k in pa)
@@ -435,12 +491,13 @@ def test_train_script_resume_equals_uninterrupted(pairs, tmp_path):
     common = ["--data", str(pairs), "--seed", "0", "--checkpoint-every", "100"]
     common += ["--eval-every", "50", "--device", "cpu", "--no-progress", "--inputs", "palm",
                "--update", "rotvec", "--loss", "geodesic", "--sigma", "auto", "--noise",
-               "0.002", "0.03", "--unroll", "2", "--hidden", "128", "128", "--batch-size",
-               "16"]  # fmt: skip
+               "0.002", "0.03", "--unroll", "2", "--hidden", "128", "128",
+               "--symmetry-axis", "0", "0", "1", "--batch-size", "16"]  # fmt: skip
     full = script.main([*common, "--out", str(tmp_path / "full"), "--iterations", "200"])
     out = tmp_path / "split"
     script.main([*common, "--out", str(out), "--iterations", "100"])
     assert MLPPredictor.load(out / "last.pt").iteration == 100
+    assert full.config["symmetry_axis"] == [0.0, 0.0, 1.0]
     resumed = script.main([*common, "--out", str(out), "--iterations", "200", "--resume"])
     assert _same_weights(full, resumed)
     strip = [{k: h[k] for k in ("iteration", "train_loss", "val_loss")} for h in full.history]
