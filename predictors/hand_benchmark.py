@@ -16,9 +16,6 @@ report's model is evaluated too, as in its Figs. 9-15):
 * ``mlp_palm_noise``: + noise injection on the previous pose;
 * ``mlp_palm_unroll``: + unrolled multi-step training (noise kept);
 * ``mlp_palm_unroll_vt``: + joint velocities and actuator targets as inputs;
-* ``mlp_palm_unroll_vt_axis`` (the egg and the pen, symmetric about an axis): + the
-  symmetry-aware rotation loss (the angle of the object's axis, and a tenth of the full angle;
-  ``MLPPredictor(symmetry_axis=...)``), the error the goals score;
 * the data-size curve: ``mlp_palm_unroll_vt`` on the first 0.1 M and 1 M training pairs (the
   full set is the 10 M run); block and pen: ``mlp_report`` and ``mlp_palm_unroll_vt``;
 * ``frame_regressor``: the object's palm-frame pose from the current reading alone
@@ -74,7 +71,6 @@ __all__ = [
     "QUICK",
     "MLP_CONDITIONS",
     "BEST",
-    "AXIS",
     "FUSED",
     "TOUCH",
     "TOUCH_MLP",
@@ -97,9 +93,7 @@ MLP_CONDITIONS: dict[str, dict[str, Any]] = {
     "mlp_palm_noise": dict(_PALM, noise=NOISE),
     "mlp_palm_unroll": dict(_UNROLLED),
     "mlp_palm_unroll_vt": dict(_UNROLLED, extras=("velocities", "targets")),
-    "mlp_palm_unroll_vt_axis": dict(_UNROLLED, extras=("velocities", "targets")),
 }
-AXIS = "mlp_palm_unroll_vt_axis"  # its loss takes the object's symmetry axis (egg, pen only)
 BEST = "mlp_palm_unroll_vt"  # the configuration of the data-size curve and the other objects
 FUSED = ("frame_regressor", "mlp_fused")  # fitted in BEST's full-data job
 TOUCH_MLP = f"{BEST}_touch"  # BEST reading touch too (where the pair file holds it)
@@ -137,16 +131,11 @@ def size_label(pairs: int) -> str:
     return f"{pairs / 1e6:g}M"
 
 
-def model_options(name: str, iterations: int, obj: str = "egg") -> dict[str, Any]:
-    """MLPPredictor options of a condition trained for ``iterations`` on ``obj``."""
+def model_options(name: str, iterations: int) -> dict[str, Any]:
+    """MLPPredictor options of a condition trained for ``iterations``."""
     if name == TOUCH_MLP:
         return dict(model_options(BEST, iterations), extras=("velocities", "targets", "touch"))
     options = dict(MLP_CONDITIONS[name])
-    if name == AXIS:
-        axis = HAND_OBJECTS[obj].symmetry_axis
-        if axis is None:
-            raise InvalidArgumentError(f"{AXIS} needs a symmetric object; {obj} has no axis")
-        options["symmetry_axis"] = tuple(float(v) for v in axis)
     if options.get("unroll", 1) > 1:
         options["unroll_from"] = int(round(iterations * (1 - UNROLL_SHARE)))
     return options
@@ -161,9 +150,7 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
     for obj, path in data.items():
         with PairDataset.open(path) as ds:
             touch = ds.has_touch and obj in settings.touch_objects
-        names = list(MLP_CONDITIONS) if obj == "egg" else ["mlp_report", BEST, AXIS]
-        if HAND_OBJECTS[obj].symmetry_axis is None:  # the block: no axis to score
-            names.remove(AXIS)
+        names = list(MLP_CONDITIONS) if obj == "egg" else ["mlp_report", BEST]
         for name in names + ([TOUCH_MLP] if touch else []):
             fused = settings.frame_iterations if name in (BEST, TOUCH_MLP) else 0
             # the regressor's symmetry group and precision are in the job, so a cached run
@@ -173,8 +160,7 @@ def jobs(settings: Settings, data: dict[str, Path], out: Path, seed: int) -> lis
             if name == "mlp_report":
                 evaluate.insert(0, settings.early)
             job = dict(kind="mlp", object=obj, name=name, data=str(path),
-                       run=str(out / obj / name),
-                       model=model_options(name, settings.iterations, obj),
+                       run=str(out / obj / name), model=model_options(name, settings.iterations),
                        iterations=settings.iterations, evaluate=evaluate, train_pairs=None,
                        seed=seed, episodes=settings.episodes, fused=fused, symmetry_group=group,
                        frame_uncertainty=bool(fused),

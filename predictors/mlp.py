@@ -32,7 +32,13 @@ rotation per step. With ``symmetry_axis`` (an object symmetric about a body axis
 egg, the pen) the rotation term is the angle between the estimated and the true axis, the
 symmetry-aware error the benchmark scores (a spin about the axis, which the hand can hardly
 feel, no longer dilutes the gradient of the tilt it can), plus ``spin_weight`` times the full
-geodesic angle, which keeps the spin anchored (the palm-frame input carries it).
+geodesic angle, which keeps the spin anchored (the palm-frame input carries it). Measured
+(Dec 24, scratch, ``mlp_palm_unroll_vt`` options, 20k iterations, 200 held-out episodes, t =
+100, axis angle): **worse on the egg** (32.34 against 20.45 deg with the full angle, paired p
+1.1e-08; 400k pairs, seed 12) and no different on the pen (19.17 against 21.57 deg, p 0.73; 300k
+pairs, seed 7). A guess, not checked: with a tenth of the weight on it the spin drifts, and
+the drifted palm-frame input costs the tilt more than the loss gains. The benchmark keeps the
+full angle.
 ``sigma`` sets the smooth-L1 transition: a number is the report's sigma (quadratic below
 ``|r| = 1 / sigma^2`` standard deviations; the report's 0.3 puts that at 11 standard deviations,
 where almost no residual reaches, so it is effectively L2);

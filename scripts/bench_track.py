@@ -5,10 +5,9 @@ Pipeline (each stage reuses what exists, so a rerun resumes; see predictors/hand
    pool or with --ray on Ray), and the collection's pairs/s with 1 and 2 workers measured in
    this run (--scaling PAIRS, 0 to skip);
 2. the MLP conditions (the report's one-step model, palm-frame 6-D input with a geodesic loss,
-   + noise injection, + unrolled training, + joint velocities and actuator targets, + the
-   symmetry-aware rotation loss on the egg and the pen), the per-frame regressor (the
-   palm-frame pose from the current reading alone) and mlp_palm_unroll_vt pulled towards it
-   each step (mlp_fused), the same three reading the touch sensors too
+   + noise injection, + unrolled training, + joint velocities and actuator targets), the
+   per-frame regressor (the palm-frame pose from the current reading alone) and the last MLP
+   pulled towards it each step (mlp_fused), the same three reading the touch sensors too
    (mlp_palm_unroll_vt_touch, frame_regressor_touch, mlp_fused_touch; where the pair file holds
    them: files this script collects do), the data-size curve (0.1 M / 1 M / 10 M pairs) and
    the baselines (constant, rigid grasp, linear, polynomial 2-5) on the same training rows, as
@@ -311,8 +310,7 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"| {n} | {_fmt(r['pos_mm'])} | {_fmt(r['rot_sym_deg'])} | "
                   f"{_fmt(r['rot_deg'])} |")  # fmt: skip
 
-    # paired tests (per-episode error at t=100): the egg's conditions, every object's fusion and
-    # symmetry-aware loss
+    # paired tests (per-episode error at t=100): the egg's conditions, every object's fusion
     tests = {}
     if has_egg:
         for a, b in ((best, "mlp_report"), (best, best_baseline("egg", "pos_mm")),
@@ -323,8 +321,6 @@ def main(argv: list[str] | None = None) -> dict:
                                                egg[b]["pos_mm"]["100"]["values"])  # fmt: skip
     for obj in args.objects:  # the fused estimate against its base, with touch against without
         pairs = [("mlp_fused", hb.BEST)]
-        if hb.AXIS in results[obj]:  # the symmetry-aware loss against the full rotation's
-            pairs.append((hb.AXIS, hb.BEST))
         if "mlp_fused_touch" in results[obj]:
             pairs += [(hb.TOUCH_MLP, hb.BEST), ("mlp_fused_touch", "mlp_fused")]
         for (a, b), metric in itertools.product(pairs, ("pos_mm", "rot_sym_deg")):

@@ -8,8 +8,9 @@ Usage:
         --update rotvec --loss geodesic --sigma auto --noise 0.007 0.08 --unroll 8 \\
         --batch-size 16 --extras velocities targets
     palm-frame 6-D input, rotation-vector update with a geodesic loss, noise injection and
-    8-step unrolled training, with joint velocities and actuator targets as extra inputs; add
-    ``--symmetry-axis 0 0 1`` for the egg or the pen to score the rotation by their axis.
+    8-step unrolled training, with joint velocities and actuator targets as extra inputs
+    (``--symmetry-axis 0 0 1`` scores the egg's or the pen's rotation by their axis instead: an
+    ablation, measured worse on the egg; see predictors/mlp.py).
 
 Whole episodes are held out for validation (``PairDataset.split_by_episode`` with ``--seed``).
 Every ``--eval-every`` iterations the mean training loss and the held-out one-step validation

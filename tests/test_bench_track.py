@@ -31,7 +31,6 @@ def test_cli_collects_trains_evaluates_and_writes_the_documented_json(tmp_path, 
     assert saved["collection"]["egg"]["collection_seed"] == 0
     assert "mlp_fused_touch vs mlp_fused (rot_sym deg)" in saved["paired_tests"]
     assert f"{hb.TOUCH_MLP} vs {hb.BEST}" in saved["paired_tests"]
-    assert f"{hb.AXIS} vs {hb.BEST} (rot_sym deg)" in saved["paired_tests"]
     assert saved["best"] not in hb.TOUCH  # goals are judged on proprioception alone
     assert len(saved["fused_touch_gains"]["egg"]) == 2
     # touch is compared with the baselines beside the goals, never in them
