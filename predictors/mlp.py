@@ -137,14 +137,14 @@ def huber_beta(residuals: torch.Tensor) -> torch.Tensor:
 
 
 def rotation_residuals(estimate, truth, symmetry_axis=None):
-    """The geodesic loss's rotation residuals (rad) of ``(B, 4)`` quaternions: ``(B, 1)`` the
+    """The geodesic loss's rotation residuals (rad) of ``(B, 4)`` quaternion tensors: ``(B, 1)`` the
     full angle, or with ``symmetry_axis`` ``(3,)`` (body frame, symmetric end to end) ``(B, 2)``
     the axis's angle, then the full angle."""
     full = Q.angle_between(estimate, truth)
     if symmetry_axis is None:
         return full[:, None]
     tilt = Q.axis_angle_between(estimate, truth, symmetry_axis)
-    return torch.stack([tilt, full], dim=1) if torch.is_tensor(full) else np.stack([tilt, full], 1)
+    return torch.stack([tilt, full], dim=1)
 
 
 # -- the report's 55-D encoding as plain functions (eq. (1) inputs, eq. (3) update) -----------

@@ -70,7 +70,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="with --loss geodesic: score the rotation by the angle of this body axis (the "
         "egg's and the pen's: 0 0 1), plus --spin-weight times the full angle",
     )
-    p.add_argument("--spin-weight", type=float, default=0.1)
+    p.add_argument("--spin-weight", type=float, default=0.1,
+                   help="weight of the full angle beside --symmetry-axis's")  # fmt: skip
     p.add_argument("--unroll", type=int, default=1, help="steps per training sequence")
     p.add_argument(
         "--unroll-from",
